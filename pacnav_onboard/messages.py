@@ -1,0 +1,131 @@
+"""Value types that cross the boundary of the decision core.
+
+Frames (DESIGN.md §3): the drone's local frame is ENU (x east, y north, z up); the body frame is FLU
+(x forward, y left, z up). Yaw is measured in the local ENU frame, 0 = facing east, counter-clockwise
+positive. Times are the producer's capture time in UNIX seconds.
+
+Arrays are checked for shape and dtype on construction and frozen (read-only), so a value can be shared
+between the tracker, the pipeline and the telemetry without defensive copies.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def frozen_array(value, shape: tuple[int | None, ...], name: str, dtype=np.float64) -> np.ndarray:
+    """Return `value` as a read-only array of `shape` (None = any length), or raise naming `name`."""
+    array = np.array(value, dtype=dtype, copy=True)
+    if array.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, array.shape)):
+        expected = "(" + ", ".join("n" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"{name}: expected shape {expected}, got {array.shape}")
+    array.flags.writeable = False
+    return array
+
+
+def _set(obj, name: str, value) -> None:
+    object.__setattr__(obj, name, value)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class DetectionFrame:
+    """One frame of relative detections of other drones (UVDAR-like), all captured at `t_s`.
+
+    `positions_flu_m[k]` is detection k relative to the observer's body (FLU, metres);
+    `covariances_m2[k]` its 3×3 covariance; `identities[k]` the detected drone's identity or -1 when
+    the sensor gives none (anonymous detections).
+    """
+
+    t_s: float
+    positions_flu_m: np.ndarray
+    covariances_m2: np.ndarray
+    identities: np.ndarray
+
+    def __post_init__(self) -> None:
+        positions = frozen_array(self.positions_flu_m, (None, 3), "positions_flu_m")
+        n = positions.shape[0]
+        _set(self, "t_s", float(self.t_s))
+        _set(self, "positions_flu_m", positions)
+        _set(self, "covariances_m2", frozen_array(self.covariances_m2, (n, 3, 3), "covariances_m2"))
+        _set(self, "identities", frozen_array(self.identities, (n,), "identities", dtype=np.int64))
+
+    @classmethod
+    def isotropic(cls, t_s: float, positions_flu_m, std_m: float, identities=None) -> DetectionFrame:
+        """A frame whose detections share one isotropic position standard deviation."""
+        positions = np.asarray(positions_flu_m, dtype=float).reshape(-1, 3)
+        n = positions.shape[0]
+        covariances = np.broadcast_to(np.eye(3) * std_m**2, (n, 3, 3))
+        ids = np.full(n, -1) if identities is None else identities
+        return cls(t_s, positions, covariances, ids)
+
+    def __len__(self) -> int:
+        return self.positions_flu_m.shape[0]
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Scan:
+    """A planar range scan in the body frame: beam k points at `angles_rad[k]` (0 = forward, CCW
+    positive) and measured `ranges_m[k]`; inf or NaN marks a beam without a return."""
+
+    t_s: float
+    angles_rad: np.ndarray
+    ranges_m: np.ndarray
+    range_max_m: float
+
+    def __post_init__(self) -> None:
+        angles = frozen_array(self.angles_rad, (None,), "angles_rad")
+        _set(self, "t_s", float(self.t_s))
+        _set(self, "angles_rad", angles)
+        _set(self, "ranges_m", frozen_array(self.ranges_m, (angles.shape[0],), "ranges_m"))
+        _set(self, "range_max_m", float(self.range_max_m))
+        if not np.isfinite(self.range_max_m) or self.range_max_m <= 0:
+            raise ValueError(f"range_max_m: must be finite and > 0, got {self.range_max_m}")
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class OwnState:
+    """The drone's own estimate from its autopilot, in its local ENU frame."""
+
+    t_s: float
+    position_enu_m: np.ndarray
+    velocity_enu_m_s: np.ndarray
+    yaw_rad: float
+
+    def __post_init__(self) -> None:
+        _set(self, "t_s", float(self.t_s))
+        _set(self, "position_enu_m", frozen_array(self.position_enu_m, (3,), "position_enu_m"))
+        _set(self, "velocity_enu_m_s", frozen_array(self.velocity_enu_m_s, (3,), "velocity_enu_m_s"))
+        _set(self, "yaw_rad", float(self.yaw_rad))
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class VelocityCommand:
+    """A velocity setpoint in the local ENU frame with an explicit heading (DESIGN.md §7: ArduPilot
+    turns to face its travel direction when yaw is left out, so yaw is always given)."""
+
+    velocity_enu_m_s: np.ndarray
+    yaw_rad: float
+
+    def __post_init__(self) -> None:
+        _set(self, "velocity_enu_m_s", frozen_array(self.velocity_enu_m_s, (3,), "velocity_enu_m_s"))
+        _set(self, "yaw_rad", float(self.yaw_rad))
+
+    @classmethod
+    def stop(cls, yaw_rad: float) -> VelocityCommand:
+        """Zero velocity, keep the heading: the failsafe command."""
+        return cls(np.zeros(3), yaw_rad)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Track:
+    """A confirmed neighbour track in the observer's local ENU frame, predicted to `t_s`."""
+
+    track_id: int
+    t_s: float
+    position_enu_m: np.ndarray
+    velocity_enu_m_s: np.ndarray
+    position_covariance_m2: np.ndarray
+    identity: int = -1
+    last_update_s: float = field(default=float("nan"))

@@ -1,0 +1,146 @@
+"""The onboard configuration: one TOML file per drone, validated into frozen settings.
+
+Every key, its unit, default and bounds are declared here once; `config/default.toml` is rendered from
+these declarations (`python -m pacnav_onboard.settings > config/default.toml`) and a test keeps the two
+equal. Defaults marked (ref) come from the authors' reference implementation (DESIGN.md §4).
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from typing import Literal
+
+from .settings_schema import load_toml, param, render_toml, section
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """PACNav parameters (DESIGN.md §4)."""
+
+    rate_hz: float = param(20.0, "decision and setpoint rate, Hz (ref)", gt=0, le=200)
+    proximity_radius_m: float = param(4.0, "R^f: neighbours closer than this are not target candidates, m (ref)", gt=0)
+    safety_radius_m: float = param(1.0, "r: clearance is distance minus this, m (ref)", gt=0)
+    influence_radius_m: float = param(1.5, "R^o: obstacles with clearance beyond this are ignored, m (ref)", gt=0)
+    navigation_gain: float = param(1.2, "K^n: navigation vector per metre to the look-ahead point, 1/s (ref)", gt=0)
+    avoidance_gain: float = param(1.0, "K^c: scale of the summed avoidance vectors, m^2/s (ref)", ge=0)
+    min_normalised_speed: float = param(0.3, "V^m: floor of the informed drone's slow-down factor, in (0, 1)", gt=0, lt=1)
+    lookahead_m: float = param(1.5, "distance to the look-ahead point a_n on the way to the target, m", gt=0)
+    max_speed_m_s: float = param(1.0, "horizontal command saturation, m/s (ref)", gt=0)
+    max_accel_m_s2: float = param(2.0, "limit on the change of the horizontal command, m/s^2 (0 = off)", ge=0)
+    clamp_clearance_m: float = param(0.05, "smallest clearance used in 1/clearance terms, m", gt=0)
+    repulsion_below_speed_m_s: float = param(0.05, "below this previous command speed, avoidance is pure repulsion, m/s", ge=0)
+    history_window_s: float = param(4.0, "length of each neighbour's path history, s (ref)", gt=0)
+    history_sample_s: float = param(0.5, "resampling interval of the path history, s", gt=0)
+    min_history_elements: int = param(3, "criterion (iii): resampled history elements needed to be a candidate", ge=3)
+    motion_threshold_m: float = param(0.02, "displacements shorter than this count as no motion, m", ge=0)
+    switching_margin: float = param(0.3, "keep the current target unless another scores higher by this (0 = plain argmax)", ge=0)
+    altitude_m: float = param(2.0, "flight height held by the vertical channel, m above the local origin", gt=0)
+    altitude_gain_per_s: float = param(1.0, "vertical speed per metre of height error, 1/s", gt=0)
+    max_vertical_speed_m_s: float = param(0.5, "vertical command saturation, m/s", gt=0)
+    heading_mode: Literal["neighbours", "motion"] = param(
+        "neighbours", "face the mean bearing of visible neighbours (camera FoV) or the direction of motion")
+    scan_cluster_gap_m: float = param(0.3, "neighbouring scan returns closer than this belong to one obstacle, m", gt=0)
+    faithful: bool = param(False, "true = the paper's rules exactly; false = with this project's improvements")
+    gate_criterion_ii_on_tracked: bool = param(
+        True, "improvement: apply criterion (ii) only while the previous target is still tracked")
+    loop_aware_persistence: bool = param(
+        True, "improvement: weight persistence by straightness (net displacement / path length)")
+    informed_waits: bool = param(
+        True, "improvement: informed drones slow down by the farthest neighbour, and keep moving at the goal")
+
+    def __post_init__(self) -> None:
+        if self.history_sample_s * self.min_history_elements > self.history_window_s + 1e-9:
+            raise ValueError(
+                "history_window_s must hold min_history_elements samples of history_sample_s "
+                f"({self.min_history_elements} × {self.history_sample_s} s > {self.history_window_s} s)")
+
+
+@dataclass(frozen=True)
+class TrackerSettings:
+    """Multi-target tracker (DESIGN.md §5)."""
+
+    process_accel_std_m_s2: float = param(1.0, "white-acceleration noise of the constant-velocity model, m/s^2", gt=0)
+    initial_speed_std_m_s: float = param(1.5, "velocity standard deviation of a new track, m/s", gt=0)
+    gate_probability: float = param(0.999, "chi-square gate: probability mass of the 3-D Mahalanobis gate", gt=0, lt=1)
+    confirm_hits: int = param(3, "M: hits needed among the last N frames to confirm a track", ge=1)
+    confirm_window: int = param(5, "N: frames over which M hits confirm a track", ge=1)
+    delete_after_s: float = param(1.0, "a track with no update for this long is deleted, s (ref)", gt=0)
+    max_range_m: float = param(50.0, "detections farther than this are rejected, m", gt=0)
+    max_frame_age_s: float = param(0.5, "frames older than the newest processed one by more than this are rejected, s", ge=0)
+    min_position_std_m: float = param(0.02, "floor on a detection's position standard deviation, m", gt=0)
+
+    def __post_init__(self) -> None:
+        if self.confirm_hits > self.confirm_window:
+            raise ValueError(f"confirm_hits ({self.confirm_hits}) must be <= confirm_window ({self.confirm_window})")
+
+
+@dataclass(frozen=True)
+class MissionSettings:
+    """What this drone knows of the mission."""
+
+    goal_enu_m: tuple[float, float] | None = param(
+        None, "goal in this drone's local ENU frame, m; set only on informed drones")
+
+
+@dataclass(frozen=True)
+class AutopilotSettings:
+    """MAVLink link to the flight controller (DESIGN.md §7)."""
+
+    backend: Literal["pymavlink", "mavsdk"] = param("pymavlink", "MAVLink implementation")
+    connection: str = param("udpin:0.0.0.0:14540", "connection string: udpin:HOST:PORT, udpout:HOST:PORT, serial:DEV:BAUD")
+    flavour: Literal["auto", "px4", "ardupilot"] = param("auto", "autopilot type; auto = from its heartbeat")
+    system_id: int = param(0, "vehicle system id; 0 = take it from the autopilot's heartbeat", ge=0, le=255)
+    component_id: int = param(191, "this companion's component id (MAV_COMP_ID_ONBOARD_COMPUTER)", ge=1, le=255)
+    heartbeat_timeout_s: float = param(3.0, "autopilot heartbeat silence that counts as link loss, s", gt=0)
+    offboard_prestream_s: float = param(1.2, "PX4: setpoints streamed before asking for OFFBOARD, s", ge=1.0)
+    takeoff_altitude_m: float = param(2.0, "take-off height above home, m", gt=0)
+    reconnect_backoff_max_s: float = param(5.0, "upper bound of the reconnect backoff, s", gt=0)
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    """Zenoh session used for sensor inputs and telemetry inside the drone (DESIGN.md §7)."""
+
+    mode: Literal["peer", "router", "client"] = param("peer", "session mode")
+    listen: tuple[str, ...] = param((), "endpoints to listen on, e.g. tcp/127.0.0.1:7447")
+    connect: tuple[str, ...] = param(("tcp/127.0.0.1:7447",), "endpoints to connect to")
+    key_prefix: str = param("pacnav", "key expressions are <key_prefix>/<uav>/...")
+
+
+@dataclass(frozen=True)
+class ServiceSettings:
+    """Lifecycle and failsafes of the onboard service (DESIGN.md §8)."""
+
+    uav: str = param("uav1", "this drone's name in key expressions and logs")
+    state_timeout_s: float = param(0.5, "own state older than this → zero velocity, s", gt=0)
+    scan_timeout_s: float = param(0.5, "scan older than this → zero velocity, s", gt=0)
+    telemetry_rate_hz: float = param(5.0, "telemetry publishing rate, Hz", gt=0)
+    auto_takeoff: bool = param(False, "arm, take off and start navigating as soon as the link is ready")
+    shutdown_action: Literal["hold", "land"] = param("hold", "what to command on SIGTERM")
+
+
+@dataclass(frozen=True)
+class OnboardConfig:
+    """One drone's configuration file."""
+
+    mission: MissionSettings = section(MissionSettings, "what this drone knows of the mission")
+    planner: PlannerSettings = section(PlannerSettings, "PACNav target selection, navigation and avoidance")
+    tracker: TrackerSettings = section(TrackerSettings, "neighbour tracker")
+    autopilot: AutopilotSettings = section(AutopilotSettings, "MAVLink autopilot link")
+    zenoh: ZenohSettings = section(ZenohSettings, "Zenoh session for sensors and telemetry")
+    service: ServiceSettings = section(ServiceSettings, "service lifecycle and failsafes")
+
+
+def load_config(path) -> OnboardConfig:
+    """Read a drone's TOML config; raises `SettingsError` naming every bad key."""
+    return load_toml(OnboardConfig, path)
+
+
+DEFAULT_HEADER = """PACNav onboard configuration: every key with its default.
+Generated from pacnav_onboard/settings.py (python -m pacnav_onboard.settings); any key may be left out.
+Units are in the key names; (ref) marks values from the authors' reference implementation."""
+
+
+if __name__ == "__main__":
+    sys.stdout.write(render_toml(OnboardConfig(), DEFAULT_HEADER))
