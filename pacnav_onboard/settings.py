@@ -46,8 +46,6 @@ class PlannerSettings:
         True, "improvement: apply criterion (ii) only while the previous target is still tracked")
     loop_aware_persistence: bool = param(
         True, "improvement: weight persistence by straightness (net displacement / path length)")
-    informed_waits: bool = param(
-        True, "improvement: informed drones slow down by the farthest neighbour, and keep moving at the goal")
 
     def __post_init__(self) -> None:
         if self.history_sample_s * self.min_history_elements > self.history_window_s + 1e-9:

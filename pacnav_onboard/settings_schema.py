@@ -11,6 +11,7 @@ first error or name fields differently from the TOML key path that users see.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import tomllib
 import types
@@ -137,7 +138,9 @@ def _build(cls: type, data: dict, prefix: str, errors: list[str]) -> Any:
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     for unknown in sorted(set(data) - set(fields)):
-        errors.append(f"{prefix}{unknown}: unknown key (known: {', '.join(sorted(fields))})")
+        close = difflib.get_close_matches(unknown, fields, n=1)
+        hint = f"did you mean '{close[0]}'?" if close else f"known keys: {', '.join(sorted(fields))}"
+        errors.append(f"{prefix}{unknown}: unknown key ({hint})")
     values = {}
     for name, f in fields.items():
         if name not in data:

@@ -1,0 +1,43 @@
+"""From u = n + c to the setpoint sent to the autopilot (paper eq. (3); DESIGN.md §4 Command)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def saturate(vector: np.ndarray, limit: float) -> np.ndarray:
+    """Scale `vector` down to norm `limit`; non-finite vectors become zero (never fly on NaN)."""
+    if not np.all(np.isfinite(vector)):
+        return np.zeros_like(vector)
+    norm = float(np.linalg.norm(vector))
+    return vector * (limit / norm) if norm > limit else vector
+
+
+def limit_change(command: np.ndarray, previous: np.ndarray, max_accel_m_s2: float, dt_s: float) -> np.ndarray:
+    """Bound ‖u[k] − u[k−1]‖ by a_max·dt (PX4 does not smooth velocity steps); 0 disables it."""
+    if max_accel_m_s2 <= 0.0 or dt_s <= 0.0:
+        return command
+    return previous + saturate(command - previous, max_accel_m_s2 * dt_s)
+
+
+def vertical_speed(altitude_m: float, target_altitude_m: float, gain_per_s: float, max_speed_m_s: float) -> float:
+    """Altitude hold: proportional vertical speed, saturated."""
+    speed = gain_per_s * (target_altitude_m - altitude_m)
+    return float(np.clip(speed, -max_speed_m_s, max_speed_m_s)) if math.isfinite(speed) else 0.0
+
+
+def heading(mode: str, current_yaw_rad: float, command_enu_m_s: np.ndarray, neighbour_offsets_enu_m: np.ndarray) -> float:
+    """Yaw setpoint: towards the mean bearing of visible neighbours (keeps them in a limited camera field
+    of view) or along the motion; the current heading when neither defines a direction."""
+    if mode == "neighbours" and neighbour_offsets_enu_m.size:
+        distance = np.linalg.norm(neighbour_offsets_enu_m, axis=1)
+        near = distance > 1e-6
+        if near.any():
+            mean = (neighbour_offsets_enu_m[near] / distance[near, None]).mean(axis=0)
+            if np.linalg.norm(mean) > 1e-3:
+                return math.atan2(mean[1], mean[0])
+    if np.linalg.norm(command_enu_m_s) > 0.1:
+        return math.atan2(command_enu_m_s[1], command_enu_m_s[0])
+    return current_yaw_rad

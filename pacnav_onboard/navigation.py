@@ -1,0 +1,53 @@
+"""Navigation vector n = f_ig n_I + (1 − f_ig) n_U (paper eq. (4)–(5); DESIGN.md §4), horizontal plane."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def lookahead_point(position_enu_m: np.ndarray, target_enu_m: np.ndarray, lookahead_m: float) -> np.ndarray:
+    """a_n: the point at most `lookahead_m` from p_i on the straight line to the target.
+
+    Bounding it keeps K^n (a_n − p_i) below the speed limit near the swarm, so the slow-down factor of
+    eq. (5) is not hidden by saturation."""
+    offset = target_enu_m - position_enu_m
+    distance = float(np.linalg.norm(offset))
+    if distance <= lookahead_m or distance == 0.0:
+        return target_enu_m
+    return position_enu_m + offset * (lookahead_m / distance)
+
+
+def informed_slowdown(neighbour_distances_m: np.ndarray, proximity_radius_m: float,
+                      min_normalised_speed: float) -> float:
+    """max(V^m, 1 − Σ_j ‖p̌_ij − p_i‖ / (2 R^f |N_i|)) of eq. (5); V^m with no neighbours in view."""
+    if neighbour_distances_m.size == 0:
+        return min_normalised_speed
+    mean_distance = float(np.mean(neighbour_distances_m))
+    return max(min_normalised_speed, 1.0 - mean_distance / (2.0 * proximity_radius_m))
+
+
+def informed_navigation(position_enu_m: np.ndarray, goal_enu_m: np.ndarray, slowdown: float,
+                        navigation_gain: float, lookahead_m: float) -> np.ndarray:
+    """n_I = slowdown · K^n (a_n − p_i), eq. (5)."""
+    return slowdown * navigation_gain * (lookahead_point(position_enu_m, goal_enu_m, lookahead_m) - position_enu_m)
+
+
+def uninformed_navigation(position_enu_m: np.ndarray, target_enu_m: np.ndarray, neighbours_enu_m: np.ndarray,
+                          navigation_gain: float, lookahead_m: float, safety_radius_m: float,
+                          proximity_radius_m: float) -> np.ndarray:
+    """n_U = K^n (a_n − p_i) towards d_i[k], with the component pointing at each neighbour whose
+    clearance δ = ‖p̌_ij − p_i‖ − r is below R^f scaled by (δ/R^f)^8, so a follower does not run into
+    the drone ahead (reference behaviour; DESIGN.md §4)."""
+    n = navigation_gain * (lookahead_point(position_enu_m, target_enu_m, lookahead_m) - position_enu_m)
+    for neighbour in neighbours_enu_m:
+        offset = neighbour - position_enu_m
+        distance = float(np.linalg.norm(offset))
+        clearance = distance - safety_radius_m
+        if distance < 1e-9 or clearance >= proximity_radius_m:
+            continue
+        towards = offset / distance
+        component = float(n @ towards)
+        if component > 0.0:
+            scale = (max(clearance, 0.0) / proximity_radius_m) ** 8
+            n = n - (1.0 - scale) * component * towards
+    return n

@@ -1,0 +1,49 @@
+"""The navigator port: how a drone picks where to go, given what it perceives.
+
+PACNav (`pacnav.PacnavNavigator`) is one navigator; the simulator's baselines (nearest, boids, couzin)
+are others. All of them sit behind the same sensors, tracker and collision avoidance in the pipeline, so
+a comparison between them measures only the choice of target and navigation vector.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping, Protocol
+
+import numpy as np
+
+from .messages import Track
+from .path_history import PathHistories
+from .settings import PlannerSettings
+
+
+@dataclass(frozen=True, eq=False)
+class NavigationContext:
+    """Everything a navigator may use at one tick, in the drone's local ENU frame (horizontal plane)."""
+
+    t_s: float
+    position_enu_m: np.ndarray          # p_i, (2,)
+    velocity_enu_m_s: np.ndarray        # (2,)
+    previous_command_enu_m_s: np.ndarray  # u_i[k-1], (2,)
+    tracks: tuple[Track, ...]           # N_i: confirmed neighbour tracks, predicted to t_s
+    histories: PathHistories            # H_ij for every track in `tracks`
+    goal_enu_m: np.ndarray | None       # g, (2,), only on informed drones
+    settings: PlannerSettings
+
+
+@dataclass(frozen=True, eq=False)
+class NavigationDecision:
+    """A navigator's output: the navigation vector n and what it was aimed at."""
+
+    navigation_enu_m_s: np.ndarray            # n, (2,)
+    target_id: int | None = None              # followed track id; None when heading for the goal or holding
+    target_enu_m: np.ndarray | None = None    # d_i[k], (2,)
+    candidate_scores: Mapping[int, float] = field(default_factory=dict)
+
+
+class Navigator(Protocol):
+    """Stateful per drone (it may remember its previous target); pure apart from that state."""
+
+    name: str
+
+    def decide(self, context: NavigationContext) -> NavigationDecision: ...

@@ -1,0 +1,89 @@
+"""The PACNav navigator: target selection by path persistence and similarity, then the navigation
+vector (paper §III; DESIGN.md §4). Collision avoidance and command shaping are the pipeline's."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .navigation import informed_navigation, informed_slowdown, uninformed_navigation
+from .navigator import NavigationContext, NavigationDecision
+from .path_history import PathHistories
+from .path_metrics import path_persistence, path_similarity, path_straightness
+from .settings import PlannerSettings
+from .target_selection import CandidateInputs, candidate_mask, candidate_scores, select_target
+
+
+class PacnavNavigator:
+    """Per-drone PACNav state: the followed neighbour j* and the previous target d_i[k−1].
+
+    With `faithful` set, the paper's rules apply exactly (plain argmax, criterion (ii) always, plain
+    persistence); otherwise the improvements named in the settings apply (DESIGN.md §4, pitfalls)."""
+
+    name = "pacnav"
+
+    def __init__(self, settings: PlannerSettings) -> None:
+        self.faithful = settings.faithful
+        self.switching_margin = 0.0 if settings.faithful else settings.switching_margin
+        self.gate_criterion_ii_on_tracked = settings.gate_criterion_ii_on_tracked and not settings.faithful
+        self.loop_aware = settings.loop_aware_persistence and not settings.faithful
+        self.target_id: int | None = None
+        self.previous_target_enu_m: np.ndarray | None = None
+        self._metrics_key: tuple | None = None
+        self._metrics: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros((0, 0)))
+
+    def _persistence_similarity(self, histories: PathHistories, ids: tuple[int, ...],
+                                settings: PlannerSettings) -> tuple[np.ndarray, np.ndarray]:
+        """γ and σ for the tracks `ids`, recomputed only when the histories changed (every sample
+        interval or when the track set changes), not at every 20 Hz tick."""
+        key = (histories.version, ids)
+        if key != self._metrics_key:
+            samples = histories.positions(ids)
+            gamma = path_persistence(samples, settings.motion_threshold_m, settings.min_history_elements)
+            if self.loop_aware:
+                gamma = np.minimum(gamma, gamma * path_straightness(samples))
+            self._metrics = (gamma, path_similarity(samples, settings.motion_threshold_m))
+            self._metrics_key = key
+        return self._metrics
+
+    def decide(self, context: NavigationContext) -> NavigationDecision:
+        s = context.settings
+        p = context.position_enu_m
+        neighbours = np.array([t.position_enu_m[:2] for t in context.tracks]).reshape(-1, 2)
+        distances = np.linalg.norm(neighbours - p, axis=1)
+
+        if context.goal_enu_m is not None:   # informed: f_ig = 1, eq. (5)
+            slowdown = informed_slowdown(distances, s.proximity_radius_m, s.min_normalised_speed)
+            n = informed_navigation(p, context.goal_enu_m, slowdown, s.navigation_gain, s.lookahead_m)
+            return NavigationDecision(n, None, context.goal_enu_m)
+
+        ids = tuple(t.track_id for t in context.tracks)
+        gamma, sigma = self._persistence_similarity(context.histories, ids, s)
+        samples = context.histories.positions(ids)
+        finite = np.isfinite(samples[:, :, 0])
+        rows = np.arange(len(ids))
+        newest = samples[rows, np.argmax(finite, axis=1)] if ids else np.zeros((0, 2))
+        oldest = samples[rows, samples.shape[1] - 1 - np.argmax(finite[:, ::-1], axis=1)] if ids else np.zeros((0, 2))
+        previous_tracked = self.target_id in ids
+        apply_criterion_ii = previous_tracked or not self.gate_criterion_ii_on_tracked
+        mask = candidate_mask(
+            CandidateInputs(ids, distances, newest, oldest, finite.sum(axis=1)),
+            s.proximity_radius_m, s.min_history_elements,
+            self.previous_target_enu_m if apply_criterion_ii else None,
+            self.target_id if previous_tracked else None)
+        scores = candidate_scores(gamma, sigma, mask)
+        chosen = select_target(ids, scores, mask, self.target_id if previous_tracked else None,
+                               self.switching_margin)
+        if chosen is None and previous_tracked:
+            chosen = self.target_id            # no candidates: keep following while still tracked
+        candidate_report = {ids[k]: float(scores[k]) for k in np.flatnonzero(mask)}
+        if chosen is None:                     # nobody to follow: hold position
+            self.target_id = None
+            return NavigationDecision(np.zeros(2), None, None, candidate_report)
+
+        row = ids.index(chosen)
+        target = newest[row] if finite[row].any() else neighbours[row]   # d_i[k] = [H_ij*]_1, eq. (1)
+        n = uninformed_navigation(p, target, neighbours, s.navigation_gain, s.lookahead_m,
+                                  s.safety_radius_m, s.proximity_radius_m)
+        self.target_id = chosen
+        self.previous_target_enu_m = target
+        return NavigationDecision(n, chosen, target, candidate_report)

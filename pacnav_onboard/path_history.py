@@ -1,0 +1,77 @@
+"""Path histories H_ij: each neighbour track's filtered positions resampled on a common time grid.
+
+Raw per-tick positions are dominated by detection noise (5 cm flown per tick at 1 m/s and 20 Hz against
+0.1 m noise), so PACNav's metrics use the tracker's filtered positions sampled every `sample_s` seconds
+(DESIGN.md §4). Every track is sampled at the same grid instants t = e·sample_s (e the epoch), which
+aligns histories by time for the similarity σ_ijl: slot k of every history is the same instant.
+
+The samples live in one array `positions_enu_m[track, slot, 2]` (slot 0 = newest epoch, NaN where a
+track has no sample), so the all-pairs metrics are a few vectorised operations per new epoch.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .messages import Track
+
+
+class PathHistories:
+    """The H_ij of every confirmed track, newest first. State advances only in `update`."""
+
+    def __init__(self, window_s: float, sample_s: float) -> None:
+        self.sample_s = sample_s
+        self.slots = int(math.floor(window_s / sample_s + 1e-9)) + 1
+        self.epoch: int | None = None
+        self._rows: dict[int, int] = {}                       # track id → row in the array
+        self._positions = np.full((0, self.slots, 2), np.nan)
+        self.version = 0                                       # changes whenever the samples change
+
+    @property
+    def track_ids(self) -> tuple[int, ...]:
+        return tuple(self._rows)
+
+    def update(self, tracks: tuple[Track, ...], t_s: float) -> None:
+        """Drop the histories of tracks no longer confirmed (a lost track loses its history) and, when a
+        new grid instant has passed, shift every history by the elapsed epochs and sample each track."""
+        epoch = int(math.floor(t_s / self.sample_s + 1e-9))
+        ids = [t.track_id for t in tracks]
+        if list(self._rows) != ids:
+            old = self._positions
+            fresh = np.full((len(ids), self.slots, 2), np.nan)
+            for row, track_id in enumerate(ids):
+                if track_id in self._rows:
+                    fresh[row] = old[self._rows[track_id]]
+            self._rows = {track_id: row for row, track_id in enumerate(ids)}
+            self._positions = fresh
+            self.version += 1
+        if self.epoch is None or epoch > self.epoch:
+            shift = self.slots if self.epoch is None else min(epoch - self.epoch, self.slots)
+            self._positions = np.roll(self._positions, shift, axis=1)
+            self._positions[:, :shift] = np.nan
+            if tracks:
+                self._positions[:, 0] = np.array([t.position_enu_m[:2] for t in tracks])
+            self.epoch = epoch
+            self.version += 1
+
+    def positions(self, track_ids: tuple[int, ...] | list[int] | None = None) -> np.ndarray:
+        """Samples (len(track_ids), slots, 2), newest slot first, NaN where missing (read-only view)."""
+        if track_ids is None:
+            out = self._positions
+        else:
+            out = self._positions[[self._rows[i] for i in track_ids]]
+        view = out.view()
+        view.flags.writeable = False
+        return view
+
+    def history(self, track_id: int) -> np.ndarray:
+        """H_ij: the track's samples newest first, (m, 2), without the missing slots."""
+        samples = self._positions[self._rows[track_id]]
+        return samples[np.isfinite(samples[:, 0])]
+
+    def element_counts(self) -> dict[int, int]:
+        """|H_ij| for every track."""
+        counts = np.isfinite(self._positions[:, :, 0]).sum(axis=1)
+        return {track_id: int(counts[row]) for track_id, row in self._rows.items()}

@@ -1,0 +1,116 @@
+"""The whole per-drone decision: own state + detections + scan + time → velocity command + diagnostics.
+
+The onboard service and the simulator both call exactly this object, so what Monte Carlo measures is
+what flies. It is pure apart from its own state (tracker, histories, navigator memory, last command):
+no clock, no I/O, no logging. Staleness failsafes are the service's job, since only it knows the clock.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from .avoidance import avoidance_vector
+from .command import heading, limit_change, saturate, vertical_speed
+from .messages import DetectionFrame, OwnState, Scan, Track, VelocityCommand
+from .navigator import NavigationContext, Navigator
+from .pacnav import PacnavNavigator
+from .path_history import PathHistories
+from .pose_buffer import PoseBuffer
+from .scan_obstacles import scan_obstacles_enu
+from .settings import OnboardConfig
+from .tracker import Tracker
+
+
+@dataclass(frozen=True, eq=False)
+class Diagnostics:
+    informed: bool
+    target_id: int | None
+    target_enu_m: np.ndarray | None
+    target_switched: bool
+    candidate_scores: Mapping[int, float]
+    track_count: int
+    obstacle_count: int
+    navigation_enu_m_s: np.ndarray
+    avoidance_enu_m_s: np.ndarray
+    tracks: tuple[Track, ...]
+    rejected_detections: Mapping[str, int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class PipelineOutput:
+    command: VelocityCommand
+    diagnostics: Diagnostics
+
+
+class Pipeline:
+    def __init__(self, config: OnboardConfig, navigator: Navigator | None = None) -> None:
+        self.config = config
+        planner = config.planner
+        self.settings = planner
+        self.goal_enu_m = None if config.mission.goal_enu_m is None else np.array(config.mission.goal_enu_m, float)
+        self.tracker = Tracker(config.tracker)
+        self.histories = PathHistories(planner.history_window_s, planner.history_sample_s)
+        self.navigator = navigator if navigator is not None else PacnavNavigator(planner)
+        self.poses = PoseBuffer()
+        self.previous_command_enu_m_s = np.zeros(2)
+        self.previous_t_s: float | None = None
+        self._scan: Scan | None = None
+        self._scan_obstacles = np.zeros((0, 2))
+        self._target_id: int | None = None
+
+    def _obstacles_from(self, scan: Scan | None) -> np.ndarray:
+        """Scan obstacles in the local frame, converted once per scan (the service hands the same scan
+        to several ticks until a new one arrives)."""
+        if scan is not None and scan is not self._scan:
+            position, yaw = self.poses.pose_at(scan.t_s)
+            self._scan_obstacles = scan_obstacles_enu(scan, position, yaw, self.settings.scan_cluster_gap_m)
+            self._scan = scan
+        return self._scan_obstacles if scan is not None else np.zeros((0, 2))
+
+    def step(self, own_state: OwnState, detection_frames: Sequence[DetectionFrame], scan: Scan | None,
+             now_s: float) -> PipelineOutput:
+        s = self.settings
+        self.poses.add(own_state)
+        rejected: dict[str, int] = {}
+        for frame in sorted(detection_frames, key=lambda f: f.t_s):
+            position, yaw = self.poses.pose_at(frame.t_s)
+            for reason, count in self.tracker.process(frame, position, yaw).rejected.items():
+                rejected[reason] = rejected.get(reason, 0) + count
+        tracks = self.tracker.confirmed(now_s)
+        self.histories.update(tracks, now_s)
+
+        p = own_state.position_enu_m[:2]
+        decision = self.navigator.decide(NavigationContext(
+            t_s=now_s, position_enu_m=p, velocity_enu_m_s=own_state.velocity_enu_m_s[:2],
+            previous_command_enu_m_s=self.previous_command_enu_m_s, tracks=tracks, histories=self.histories,
+            goal_enu_m=self.goal_enu_m, settings=s))
+
+        neighbours = np.array([t.position_enu_m[:2] for t in tracks]).reshape(-1, 2)
+        scan_points = self._obstacles_from(scan)
+        obstacles = np.concatenate([scan_points, neighbours]) if len(neighbours) else scan_points
+        c = avoidance_vector(p, obstacles, self.previous_command_enu_m_s, s.safety_radius_m,
+                             s.influence_radius_m, s.avoidance_gain, s.clamp_clearance_m,
+                             s.repulsion_below_speed_m_s)
+        u = saturate(decision.navigation_enu_m_s + c, s.max_speed_m_s)
+        dt = 0.0 if self.previous_t_s is None else now_s - self.previous_t_s
+        u = saturate(limit_change(u, self.previous_command_enu_m_s, s.max_accel_m_s2, dt), s.max_speed_m_s)
+        vz = vertical_speed(float(own_state.position_enu_m[2]), s.altitude_m, s.altitude_gain_per_s,
+                            s.max_vertical_speed_m_s)
+        yaw = heading(s.heading_mode, own_state.yaw_rad, u, neighbours - p)
+
+        switched = (decision.target_id is not None and self._target_id is not None
+                    and decision.target_id != self._target_id)
+        if decision.target_id is not None:
+            self._target_id = decision.target_id
+        self.previous_command_enu_m_s = u
+        self.previous_t_s = now_s
+        return PipelineOutput(
+            VelocityCommand(np.array([u[0], u[1], vz]), yaw),
+            Diagnostics(informed=self.goal_enu_m is not None, target_id=decision.target_id,
+                        target_enu_m=decision.target_enu_m, target_switched=switched,
+                        candidate_scores=decision.candidate_scores, track_count=len(tracks),
+                        obstacle_count=len(scan_points), navigation_enu_m_s=decision.navigation_enu_m_s,
+                        avoidance_enu_m_s=c, tracks=tracks, rejected_detections=rejected))
