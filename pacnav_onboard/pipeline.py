@@ -76,6 +76,10 @@ class Pipeline:
         self.poses.add(own_state)
         rejected: dict[str, int] = {}
         for frame in sorted(detection_frames, key=lambda f: f.t_s):
+            if frame.t_s > now_s + self.config.tracker.max_frame_future_s:
+                # the tracker has no clock: a frame from the future would make every real one look stale
+                rejected["future_frame"] = rejected.get("future_frame", 0) + len(frame)
+                continue
             position, yaw = self.poses.pose_at(frame.t_s)
             for reason, count in self.tracker.process(frame, position, yaw).rejected.items():
                 rejected[reason] = rejected.get(reason, 0) + count

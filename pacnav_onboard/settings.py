@@ -66,6 +66,7 @@ class TrackerSettings:
     delete_after_s: float = param(1.0, "a track with no update for this long is deleted, s (ref)", gt=0)
     max_range_m: float = param(50.0, "detections farther than this are rejected, m", gt=0)
     max_frame_age_s: float = param(0.5, "frames older than the newest processed one by more than this are rejected, s", ge=0)
+    max_frame_future_s: float = param(0.2, "frames stamped later than the pipeline's clock by more than this are rejected, s", ge=0)
     min_position_std_m: float = param(0.02, "floor on a detection's position standard deviation, m", gt=0)
 
     def __post_init__(self) -> None:
@@ -116,6 +117,12 @@ class ServiceSettings:
     telemetry_rate_hz: float = param(5.0, "telemetry publishing rate, Hz", gt=0)
     auto_takeoff: bool = param(False, "arm, take off and start navigating as soon as the link is ready")
     shutdown_action: Literal["hold", "land"] = param("hold", "what to command on SIGTERM")
+    shutdown_timeout_s: float = param(1.5, "on SIGTERM, wait this long for the hold/land to be acknowledged, s", gt=0, le=10)
+    action_timeout_s: float = param(5.0, "an arm, take-off, offboard, hold or land request not acknowledged by then has failed, s", gt=0)
+    takeoff_timeout_s: float = param(30.0, "take-off height not reached by then: stream from where it is (or retry on the ground), s", gt=0)
+    retry_delay_s: float = param(3.0, "wait before retrying a refused arm, take-off or offboard request, s", gt=0)
+    detection_queue_frames: int = param(16, "detection frames buffered between ticks; beyond this the oldest are dropped and counted", ge=1, le=1024)
+    log_interval_s: float = param(5.0, "a repeating log line (rejects, drops, failsafes) is printed at most once per this, s", gt=0)
 
 
 @dataclass(frozen=True)

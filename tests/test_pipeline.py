@@ -121,3 +121,14 @@ def test_target_switches_are_reported():
         out = pipeline.step(own, [DetectionFrame.isotropic(t, np.array([b(t)]) - [0, 0, 2.0], 0.05)], None, t)
         switched.append(out.diagnostics.target_switched)
     assert sum(switched) == 1
+
+
+def test_frames_from_the_future_are_rejected_and_do_not_block_real_ones():
+    pipeline = Pipeline(OnboardConfig())
+    own = lambda t: OwnState(t, [0, 0, 2.0], [0, 0, 0], 0.0)
+    out = pipeline.step(own(0.0), [DetectionFrame.isotropic(50.0, [[5.0, 0, 0]], 0.05)], None, 0.0)
+    assert out.diagnostics.rejected_detections == {"future_frame": 1}
+    for k in range(1, 10):
+        t = k * DT
+        out = pipeline.step(own(t), [DetectionFrame.isotropic(t, [[5.0, 0, 0]], 0.05)], None, t)
+    assert out.diagnostics.track_count == 1
