@@ -7,8 +7,8 @@ Implements DESIGN.md §5. Per accepted frame:
 2. rotate each detection from the body FLU frame into the local ENU frame with the observer's yaw and
    position *at the frame's timestamp* (DESIGN.md §3), rotating and flooring its covariance too;
 3. delete tracks not updated for `delete_after_s`, then predict every track to the frame time with a
-   constant-velocity filterpy `KalmanFilter` (state x, y, z, vx, vy, vz; discrete white-noise
-   acceleration);
+   constant-velocity Kalman filter (state x, y, z, vx, vy, vz; discrete white-noise acceleration from
+   filterpy), all tracks in one batch (filterpy's `KalmanFilter` equations on stacked arrays);
 4. gate every (track, detection) pair by its squared Mahalanobis distance against the pair's innovation
    covariance S = H P Hᵀ + R, at the chi-square quantile of `gate_probability` with 3 degrees of freedom;
    identities, when present, forbid pairs whose identities differ;
@@ -28,14 +28,12 @@ logging and no randomness; diagnostics leave in `FrameReport` and `Tracker.count
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from types import MappingProxyType
 
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import KalmanFilter
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
@@ -53,7 +51,11 @@ MAX_ABS_POSITION_M = 1e9
 #: cost (d² ≤ gate ≈ 16, |ln det S| ≲ 100); such assignments are discarded after the solver.
 _FORBIDDEN_COST = 1e9
 
-_H = np.hstack([np.eye(3), np.zeros((3, 3))])
+# Shared constants, hence read-only: no pairs / no detections, and the 6×6 identity.
+_NO_INDEX = np.zeros(0, dtype=np.intp)
+_NO_INDEX.flags.writeable = False
+_I6 = np.eye(6)
+_I6.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -76,18 +78,44 @@ class FrameReport:
     frame_rejected: str | None = None
 
 
-@dataclass(eq=False)
-class _TrackState:
-    """One track's filter and bookkeeping (internal)."""
+@dataclass(eq=False, slots=True)
+class _Tracks:
+    """Every live track's filter state and bookkeeping, one row per track (internal).
 
-    track_id: int
-    kf: KalmanFilter
-    t_s: float
-    last_update_s: float
-    identity: int
-    hits: deque = field(default_factory=deque)  # 1/0 per processed frame, newest last, at most N
-    frames_seen: int = 0
-    is_confirmed: bool = False
+    Rows are in ascending track id: survivors keep their order and new tracks, which get the next ids,
+    are appended. All tracks share one filter time (`Tracker._filter_t_s`): every frame predicts all of
+    them to its time and starts new ones there.
+    """
+
+    track_id: np.ndarray       # (n,) int64
+    x: np.ndarray              # (n, 6) state x, y, z, vx, vy, vz
+    P: np.ndarray              # (n, 6, 6) state covariance
+    last_update_s: np.ndarray  # (n,)
+    identity: np.ndarray       # (n,) int64, -1 while unlabelled
+    hits: np.ndarray           # (n, N) bool: updated in each of the last N processed frames, newest last
+    frames_seen: np.ndarray    # (n,) int64: processed frames since the track started, that one included
+    is_confirmed: np.ndarray   # (n,) bool
+
+    @classmethod
+    def empty(cls, window: int) -> _Tracks:
+        return cls(np.zeros(0, dtype=np.int64), np.zeros((0, 6)), np.zeros((0, 6, 6)), np.zeros(0),
+                   np.zeros(0, dtype=np.int64), np.zeros((0, window), dtype=bool), np.zeros(0, dtype=np.int64),
+                   np.zeros(0, dtype=bool))
+
+    def __len__(self) -> int:
+        return self.track_id.shape[0]
+
+    def _columns(self) -> tuple[np.ndarray, ...]:
+        return (self.track_id, self.x, self.P, self.last_update_s, self.identity, self.hits, self.frames_seen,
+                self.is_confirmed)
+
+    def select(self, rows: np.ndarray) -> _Tracks:
+        """The tracks at `rows` (a boolean mask), as copies."""
+        return _Tracks(*(column[rows] for column in self._columns()))
+
+    def extend(self, other: _Tracks) -> _Tracks:
+        """These tracks followed by `other`'s."""
+        return _Tracks(*(np.concatenate([a, b]) for a, b in zip(self._columns(), other._columns())))
 
 
 class Tracker:
@@ -103,7 +131,8 @@ class Tracker:
         self._min_var = settings.min_position_std_m**2
         self._max_var = settings.max_range_m**2
         self._accel_var = settings.process_accel_std_m_s2**2
-        self._tracks: list[_TrackState] = []
+        self._tracks = _Tracks.empty(settings.confirm_window)
+        self._filter_t_s = -math.inf  # the time every track's filter state refers to
         self._next_id = 1
         self._newest_s = -math.inf
         self._model_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
@@ -175,62 +204,48 @@ class Tracker:
             self._counters[f"rejected_{reason}"] += count
 
         deleted = self._delete_timed_out(t_s)
-        for track in self._tracks:
-            self._predict(track, t_s)
+        self._predict(t_s)
 
-        pairs, allowed = self._associate(z_enu, r_enu, ids)
-        updated: set[int] = set()
-        for ti, dj in pairs:
-            track = self._tracks[ti]
-            track.kf.update(z_enu[dj], R=r_enu[dj])
-            track.last_update_s = max(track.last_update_s, t_s)
-            if track.identity < 0 <= ids[dj]:
-                track.identity = int(ids[dj])  # an unlabelled track adopts the identity it is seen with
-            updated.add(ti)
+        tracks = self._tracks
+        ti, dj, allowed = self._associate(z_enu, r_enu, ids)
+        updated = np.zeros(len(tracks), dtype=bool)
+        if ti.size:
+            rows = slice(None) if ti.size == len(tracks) else ti  # `ti` is sorted and unique
+            tracks.x[rows], tracks.P[rows] = _kf_update(tracks.x[rows], tracks.P[rows], z_enu[dj], r_enu[dj])
+            tracks.last_update_s[rows] = np.maximum(tracks.last_update_s[rows], t_s)
+            if ids.max() >= 0:  # an unlabelled track adopts the identity it is seen with
+                own, seen = tracks.identity[rows], ids[dj]
+                tracks.identity[rows] = np.where((own < 0) & (seen >= 0), seen, own)
+            updated[rows] = True
 
         # M-of-N bookkeeping for the tracks that existed before this frame.
-        window = self._s.confirm_window
+        m, window = self._s.confirm_hits, self._s.confirm_window
+        tracks.hits[:, :-1] = tracks.hits[:, 1:]
+        tracks.hits[:, -1] = updated
+        tracks.frames_seen += 1
         newly_confirmed = 0
-        survivors: list[_TrackState] = []
-        for ti, track in enumerate(self._tracks):
-            track.hits.append(1 if ti in updated else 0)
-            if len(track.hits) > window:
-                track.hits.popleft()
-            track.frames_seen += 1
-            if not track.is_confirmed:
-                if sum(track.hits) >= self._s.confirm_hits:
-                    track.is_confirmed = True
-                    newly_confirmed += 1
-                elif sum(track.hits) + max(0, window - track.frames_seen) < self._s.confirm_hits:
-                    deleted += 1  # a tentative track that can no longer collect M hits in N frames
-                    continue
-            survivors.append(track)
-        survivors_updated = {id(self._tracks[ti]) for ti in updated}
+        tentative = ~tracks.is_confirmed
+        if tentative.any():
+            hits = np.count_nonzero(tracks.hits, axis=1)
+            confirm = tentative & (hits >= m)
+            # A tentative track that can no longer collect M hits in N frames dies.
+            hopeless = tentative & ~confirm & (hits + np.maximum(0, window - tracks.frames_seen) < m)
+            tracks.is_confirmed |= confirm
+            newly_confirmed = int(np.count_nonzero(confirm))
+            if hopeless.any():
+                deleted += int(np.count_nonzero(hopeless))
+                tracks, updated = tracks.select(~hopeless), updated[~hopeless]
 
-        # Unassigned detections start tentative tracks, unless they sit inside the gate of a track that
-        # was just updated or just started: such a detection is far likelier a duplicate or a reflection
-        # of that target than a second drone within the gate (drones keep a safety radius apart), and
-        # starting a track from it would confirm a ghost on top of a real neighbour.
-        assigned_dets = {dj for _, dj in pairs}
-        started = 0
-        born: list[int] = []
-        for dj in range(accepted):
-            if dj in assigned_dets:
-                continue
-            if (allowed is not None and any(allowed[ti, dj] for ti in updated)) or any(
-                    self._same_target(z_enu[b], r_enu[b], ids[b], z_enu[dj], r_enu[dj], ids[dj]) for b in born):
-                self._counters["births_suppressed"] += 1
-                continue
-            born.append(dj)
-            track = self._start_track(z_enu[dj], r_enu[dj], int(ids[dj]), t_s)
-            survivors.append(track)
-            survivors_updated.add(id(track))
-            started += 1
-            if track.is_confirmed:  # M = 1
-                newly_confirmed += 1
+        born = self._births(z_enu, r_enu, ids, ti, dj, allowed)
+        started = int(born.size)
+        if started:
+            tracks = tracks.extend(self._new_tracks(z_enu[born], r_enu[born], ids[born]))
+            updated = np.concatenate([updated, np.ones(started, dtype=bool)])
+            if m <= 1:
+                newly_confirmed += started
 
-        self._tracks = survivors
-        deleted += self._resolve_identity_duplicates(survivors_updated)
+        self._tracks = tracks
+        deleted += self._resolve_identity_duplicates(updated)
         deleted += self._drop_nonfinite()
         self._newest_s = max(self._newest_s, t_s)
 
@@ -240,7 +255,7 @@ class Tracker:
         return FrameReport(
             accepted=accepted,
             rejected={k: v for k, v in rejected.items() if v},
-            assigned=len(pairs),
+            assigned=int(ti.size),
             started=started,
             deleted=deleted,
             confirmed=newly_confirmed,
@@ -257,46 +272,32 @@ class Tracker:
         """
         now = _as_float(now_s)
         if math.isfinite(now):
-            before = len(self._tracks)
-            self._tracks = [t for t in self._tracks if not now - t.last_update_s > self._s.delete_after_s]
-            self._counters["tracks_deleted"] += before - len(self._tracks)
-        tracks = [t for t in self._tracks if t.is_confirmed]
-        if not tracks:
+            self._counters["tracks_deleted"] += self._delete_timed_out(now)
+        tracks, shown = self._tracks, self._tracks.is_confirmed
+        if not shown.any():
             return ()
-        # One batched constant-velocity extrapolation for all tracks (the same F x, F P Fᵀ + Q that
-        # filterpy's predict computes, on copies); tracks share a time except after a late frame.
+        # One batched constant-velocity extrapolation of all confirmed tracks (the same F x, F P Fᵀ + Q
+        # that the filter's predict computes, on copies: boolean indexing copies).
+        x, P = tracks.x[shown], tracks.P[shown]
         lo = -(self._s.max_frame_age_s + self._s.delete_after_s)
         hi = self._s.delete_after_s + self._s.max_frame_age_s
-        t0 = np.array([t.t_s for t in tracks])
-        dt = np.clip(now - t0, lo, hi) if math.isfinite(now) else np.zeros(len(tracks))
-        x = np.array([t.kf.x[:, 0] for t in tracks])
-        P = np.array([t.kf.P for t in tracks])
-        pos = x[:, :3] + x[:, 3:] * dt[:, None]
+        dt = min(max(now - self._filter_t_s, lo), hi) if math.isfinite(now) else 0.0
+        pos = x[:, :3] + x[:, 3:] * dt
         # Position block of F P Fᵀ + Q for F = [[I, dt I], [0, I]] and the white-acceleration Q.
-        d = dt[:, None, None]
-        cov = (P[:, :3, :3] + d * (P[:, :3, 3:] + P[:, 3:, :3]) + d**2 * P[:, 3:, 3:]
-               + np.eye(3) * (0.25 * self._accel_var * dt**4)[:, None, None])
+        cov = (P[:, :3, :3] + dt * (P[:, :3, 3:] + P[:, 3:, :3]) + dt**2 * P[:, 3:, 3:]
+               + np.eye(3) * (0.25 * self._accel_var * dt**4))
         cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
         vel = x[:, 3:]
-        bad = ~(np.all(np.isfinite(pos), axis=1) & np.all(np.isfinite(cov), axis=(1, 2)))
-        if np.any(bad):  # cannot happen with finite filters and a clamped horizon; never emit NaN
-            pos[bad], cov[bad], dt[bad] = x[bad, :3], P[bad, :3, :3], 0.0
+        t_out = np.full(x.shape[0], self._filter_t_s + dt)
+        if not (np.isfinite(pos).all() and np.isfinite(cov).all()):
+            # Cannot happen with finite filters and a clamped horizon; never emit NaN.
+            bad = ~(np.isfinite(pos).all(axis=1) & np.isfinite(cov).all(axis=(1, 2)))
+            pos[bad], cov[bad], t_out[bad] = x[bad, :3], P[bad, :3, :3], self._filter_t_s
         for arr in (pos, vel, cov):
             arr.flags.writeable = False  # shared with the planner and telemetry, like every message
-        out = [
-            Track(
-                track_id=t.track_id,
-                t_s=t.t_s + float(dt[k]),
-                position_enu_m=pos[k],
-                velocity_enu_m_s=vel[k],
-                position_covariance_m2=cov[k],
-                identity=t.identity,
-                last_update_s=t.last_update_s,
-            )
-            for k, t in enumerate(tracks)
-        ]
-        out.sort(key=lambda tr: tr.track_id)
-        return tuple(out)
+        # Rows are in track-id order already.
+        return tuple(map(Track, tracks.track_id[shown].tolist(), t_out.tolist(), pos, vel, cov,
+                         tracks.identity[shown].tolist(), tracks.last_update_s[shown].tolist()))
 
     # ------------------------------------------------------------------ validation
 
@@ -324,49 +325,46 @@ class Tracker:
         and would only swamp the sums).
         """
         rejected = {"nonfinite": 0, "covariance": 0, "range": 0}
-        n = z_flu.shape[0]
-        if n == 0:
+        if z_flu.shape[0] == 0:
             return np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0, dtype=np.int64), rejected
-        finite = np.all(np.isfinite(z_flu), axis=1)
-        cov_finite = np.all(np.isfinite(cov_flu), axis=(1, 2))
-        good_cov = np.zeros(n, dtype=bool)
-        w = np.ones((n, 3))
-        v = np.tile(np.eye(3), (n, 1, 1))
-        if np.any(cov_finite):
-            c = cov_flu[cov_finite]
-            ct = np.swapaxes(c, 1, 2)
-            scale = np.max(np.abs(c), axis=(1, 2))
-            symmetric = np.max(np.abs(c - ct), axis=(1, 2)) <= 1e-6 * scale + 1e-12
-            with np.errstate(all="ignore"):
-                wc, vc = np.linalg.eigh(0.5 * (c + ct))
-            psd = (wc[:, 0] >= -1e-9 * np.maximum(wc[:, -1], 0.0) - 1e-15) & (wc[:, -1] <= self._max_var)
-            good_cov[cov_finite] = symmetric & psd & np.all(np.isfinite(wc), axis=1)
-            w[cov_finite], v[cov_finite] = wc, vc
+        finite = np.isfinite(z_flu).all(axis=1)
+        cov_finite = np.isfinite(cov_flu).all(axis=(1, 2))
+        # A non-finite covariance is rejected whatever its values; an identity in its place keeps the
+        # batched checks below finite.
+        c = cov_flu if cov_finite.all() else np.where(cov_finite[:, None, None], cov_flu, np.eye(3))
+        ct = c.transpose(0, 2, 1)
+        scale = np.abs(c).max(axis=(1, 2))
+        symmetric = np.abs(c - ct).max(axis=(1, 2)) <= 1e-6 * scale + 1e-12
         with np.errstate(all="ignore"):
+            w, v = np.linalg.eigh(0.5 * (c + ct))
             rng = np.linalg.norm(np.where(finite[:, None], z_flu, 0.0), axis=1)
+        psd = (w[:, 0] >= -1e-9 * np.maximum(w[:, -1], 0.0) - 1e-15) & (w[:, -1] <= self._max_var)
+        good_cov = cov_finite & symmetric & psd & np.isfinite(w).all(axis=1)
         in_range = rng <= self._s.max_range_m
-        rejected["nonfinite"] = int(np.count_nonzero(~finite))
-        rejected["covariance"] = int(np.count_nonzero(finite & ~good_cov))
-        rejected["range"] = int(np.count_nonzero(finite & good_cov & ~in_range))
         keep = finite & good_cov & in_range
+        if not keep.all():
+            rejected["nonfinite"] = int(np.count_nonzero(~finite))
+            rejected["covariance"] = int(np.count_nonzero(finite & ~good_cov))
+            rejected["range"] = int(np.count_nonzero(finite & good_cov & ~in_range))
+            z_flu, w, v, ids = z_flu[keep], w[keep], v[keep], ids[keep]
 
         c, s_ = math.cos(yaw), math.sin(yaw)
         rot = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
-        z_enu = z_flu[keep] @ rot.T + position
+        z_enu = z_flu @ rot.T + position
         # Floor the spread in every direction (eigenvalues at min_position_std_m²): an over-confident
         # sensor, or a zero covariance, must not make the filter trust one detection absolutely, nor
         # make S singular. Rotating the eigenvectors rotates the covariance: R C Rᵀ = (R V) W (R V)ᵀ.
-        rv = rot @ v[keep]
-        r_enu = (rv * np.maximum(w[keep], self._min_var)[:, None, :]) @ np.swapaxes(rv, 1, 2)
-        r_enu = 0.5 * (r_enu + np.swapaxes(r_enu, 1, 2))
-        return z_enu, r_enu, ids[keep], rejected
+        rv = rot @ v
+        r_enu = (rv * np.maximum(w, self._min_var)[:, None, :]) @ rv.transpose(0, 2, 1)
+        r_enu = 0.5 * (r_enu + r_enu.transpose(0, 2, 1))
+        return z_enu, r_enu, ids, rejected
 
     # ------------------------------------------------------------------ filter
 
     def _model(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Constant-velocity transition F and discrete white-noise-acceleration Q for a step of `dt`
-        (cached: within a frame every track shares the same step). A negative `dt` predicts backwards;
-        Q = G Gᵀ σ² with G = [dt²/2, dt] stays positive semi-definite."""
+        (cached: frames arrive at a steady rate, so a handful of steps recur). A negative `dt` predicts
+        backwards; Q = G Gᵀ σ² with G = [dt²/2, dt] stays positive semi-definite."""
         cached = self._model_cache.get(dt)
         if cached is not None:
             return cached
@@ -378,35 +376,36 @@ class Tracker:
         self._model_cache[dt] = (F, Q)
         return F, Q
 
-    def _predict(self, track: _TrackState, t_s: float) -> None:
-        dt = t_s - track.t_s
-        if dt != 0.0:
+    def _predict(self, t_s: float) -> None:
+        """Predict every track to `t_s` (all tracks share the filter time, hence one F and Q)."""
+        dt = t_s - self._filter_t_s
+        if len(self._tracks) and dt != 0.0:
             F, Q = self._model(dt)
-            track.kf.predict(F=F, Q=Q)
-        track.t_s = t_s
+            self._tracks.x, self._tracks.P = _kf_predict(self._tracks.x, self._tracks.P, F, Q)
+        self._filter_t_s = t_s
 
-    def _start_track(self, z: np.ndarray, r: np.ndarray, identity: int, t_s: float) -> _TrackState:
-        """A tentative track at the detection, at rest, with the detection's position covariance and
-        `initial_speed_std_m_s` on each velocity component (a neighbour's speed is unknown at first
-        sight, but bounded by what drones fly)."""
-        kf = KalmanFilter(dim_x=6, dim_z=3)
-        kf.H = _H.copy()
-        kf.x = np.concatenate([z, np.zeros(3)]).reshape(6, 1)
-        P = np.zeros((6, 6))
-        P[:3, :3] = r
-        P[3:, 3:] = np.eye(3) * self._s.initial_speed_std_m_s**2
-        kf.P = P
-        kf.R = r.copy()
-        track = _TrackState(self._next_id, kf, t_s, t_s, identity if identity >= 0 else -1,
-                            deque([1]), frames_seen=1)
-        track.is_confirmed = self._s.confirm_hits <= 1
-        self._next_id += 1
-        return track
+    def _new_tracks(self, z: np.ndarray, r: np.ndarray, ids: np.ndarray) -> _Tracks:
+        """Tentative tracks at the detections (at the filter time), at rest, with each detection's
+        position covariance and `initial_speed_std_m_s` on each velocity component (a neighbour's speed
+        is unknown at first sight, but bounded by what drones fly)."""
+        k = z.shape[0]
+        x = np.zeros((k, 6))
+        x[:, :3] = z
+        P = np.zeros((k, 6, 6))
+        P[:, :3, :3] = r
+        P[:, 3:, 3:] = np.eye(3) * self._s.initial_speed_std_m_s**2
+        hits = np.zeros((k, self._s.confirm_window), dtype=bool)
+        hits[:, -1] = True
+        track_id = np.arange(self._next_id, self._next_id + k, dtype=np.int64)
+        self._next_id += k
+        return _Tracks(track_id, x, P, np.full(k, self._filter_t_s), np.where(ids >= 0, ids, -1), hits,
+                       np.ones(k, dtype=np.int64), np.full(k, self._s.confirm_hits <= 1))
 
     # ------------------------------------------------------------------ association
 
     def _associate(self, z: np.ndarray, r: np.ndarray, ids: np.ndarray):
-        """Gate and assign; returns the (track index, detection index) pairs and the gate mask.
+        """Gate and assign; returns the assigned track and detection indices (two aligned arrays) and
+        the gate mask (None when there are no tracks or no detections).
 
         The gate is evaluated exactly only for pairs that pass a cheap necessary test: d² ≥ |ν|²/λmax(S)
         and λmax(S) ≤ tr(HPHᵀ) + tr(R), so |ν|² > gate · (tr P + tr R) cannot pass. With neighbours metres
@@ -415,86 +414,170 @@ class Tracker:
         """
         n_t, n_d = len(self._tracks), z.shape[0]
         if n_t == 0 or n_d == 0:
-            return [], None
-        xs = np.array([t.kf.x[:3, 0] for t in self._tracks])
-        ps = np.array([t.kf.P[:3, :3] for t in self._tracks])
+            return _NO_INDEX, _NO_INDEX, None
+        xs = self._tracks.x[:, :3]
+        ps = self._tracks.P[:, :3, :3]
         ps = 0.5 * (ps + np.swapaxes(ps, 1, 2))
-        tids = np.array([t.identity for t in self._tracks])
+        tids = self._tracks.identity
 
         nu = z[None, :, :] - xs[:, None, :]  # (T, D, 3)
         dist2 = np.einsum("tdk,tdk->td", nu, nu)
-        bound = self._gate_d2 * (np.trace(ps, axis1=1, axis2=2)[:, None] + np.trace(r, axis1=1, axis2=2)[None, :])
-        compatible = (tids[:, None] < 0) | (ids[None, :] < 0) | (tids[:, None] == ids[None, :])
-        ti, dj = np.nonzero((dist2 <= bound) & compatible)
+        bound = self._gate_d2 * (ps.trace(axis1=1, axis2=2)[:, None] + r.trace(axis1=1, axis2=2)[None, :])
+        candidate = dist2 <= bound
+        if ids.max() >= 0 and tids.max() >= 0:  # only labelled pairs can be incompatible
+            candidate &= (tids[:, None] < 0) | (ids[None, :] < 0) | (tids[:, None] == ids[None, :])
+        ti, dj = np.nonzero(candidate)
         allowed = np.zeros((n_t, n_d), dtype=bool)
         if ti.size == 0:
-            return [], allowed
+            return _NO_INDEX, _NO_INDEX, allowed
 
         s = ps[ti] + r[dj]
         v = nu[ti, dj]
         with np.errstate(all="ignore"):
             try:
                 chol = np.linalg.cholesky(s)
-                ok = np.ones(ti.size, dtype=bool)
+                ok = True
             except np.linalg.LinAlgError:
-                chol, ok = _cholesky_each(s)
+                chol, ok = _cholesky_each(s)  # an identity where S is not positive definite
             # Whitened innovation: solve L w = ν, d² = |w|², ln det S = 2 Σ ln diag L.
-            w = np.linalg.solve(np.where(ok[:, None, None], chol, np.eye(3)), v[:, :, None])[:, :, 0]
+            w = np.linalg.solve(chol, v[:, :, None])[:, :, 0]
             d2 = np.einsum("ki,ki->k", w, w)
-            logdet = 2.0 * np.sum(np.log(np.diagonal(chol, axis1=1, axis2=2)), axis=1)
-        inside = ok & np.isfinite(d2) & np.isfinite(logdet) & (d2 <= self._gate_d2)
-        if not np.any(inside):
-            return [], allowed
+            logdet = 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
+        inside = ok & np.isfinite(logdet) & (d2 <= self._gate_d2)  # a NaN d² fails the comparison
+        if not inside.any():
+            return _NO_INDEX, _NO_INDEX, allowed
         ti, dj = ti[inside], dj[inside]
         allowed[ti, dj] = True
+        # When no track and no detection has a second allowed partner, the allowed pairs are the
+        # assignment (every other one would contain a forbidden pair); `ti` is sorted.
+        if (ti[1:] != ti[:-1]).all() and np.bincount(dj).max() <= 1:
+            return ti, dj, allowed
         cost = np.full((n_t, n_d), _FORBIDDEN_COST)
         cost[ti, dj] = d2[inside] + logdet[inside]
 
         # Solve only over the rows and columns that have an allowed pair: a smaller problem, same answer.
         rows, cols = np.unique(ti), np.unique(dj)
-        sub = cost[np.ix_(rows, cols)]
-        ri, ci = linear_sum_assignment(sub)
-        pairs = [(int(rows[a]), int(cols[b])) for a, b in zip(ri, ci) if allowed[rows[a], cols[b]]]
-        return pairs, allowed
+        ri, ci = linear_sum_assignment(cost[np.ix_(rows, cols)])
+        ti, dj = rows[ri], cols[ci]
+        keep = allowed[ti, dj]
+        return ti[keep], dj[keep], allowed
 
-    def _same_target(self, z_a, r_a, id_a, z_b, r_b, id_b) -> bool:
-        """Whether two detections of one frame fall in each other's gate (S = R_a + R_b) with compatible
-        identities, i.e. are better explained as one drone reported twice."""
-        if id_a >= 0 and id_b >= 0 and id_a != id_b:
-            return False
-        nu = z_b - z_a
+    def _births(self, z: np.ndarray, r: np.ndarray, ids: np.ndarray, ti: np.ndarray, dj: np.ndarray,
+                allowed: np.ndarray | None) -> np.ndarray:
+        """Indices of the detections that start tentative tracks, given the assigned pairs (`ti`, `dj`)
+        and the gate mask; counts the suppressed ones.
+
+        An unassigned detection starts a track unless it sits inside the gate of a track that was just
+        updated or of a detection that just started one: such a detection is far likelier a duplicate or
+        a reflection of that target than a second drone within the gate (drones keep a safety radius
+        apart), and starting a track from it would confirm a ghost on top of a real neighbour.
+        """
+        if dj.size == z.shape[0]:
+            return _NO_INDEX
+        free = np.ones(z.shape[0], dtype=bool)
+        free[dj] = False
+        if ti.size:
+            near = free & allowed[ti].any(axis=0)
+            self._counters["births_suppressed"] += int(np.count_nonzero(near))
+            free &= ~near
+        candidates = np.flatnonzero(free)
+        if candidates.size <= 1:
+            return candidates
+        # In detection order, each candidate is born unless it is the same target as one born before it.
+        same = self._same_targets(z[candidates], r[candidates], ids[candidates]).tolist()
+        born: list[int] = []
+        for k, row in enumerate(same):
+            if not any(row[b] for b in born):
+                born.append(k)
+        self._counters["births_suppressed"] += candidates.size - len(born)
+        return candidates[born]
+
+    def _same_targets(self, z: np.ndarray, r: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        """(k, k) mask of the pairs of detections of one frame that fall in each other's gate
+        (S = R_a + R_b) with compatible identities, i.e. are better explained as one drone reported
+        twice. A singular S (only possible when `min_position_std_m`² underflows) gates nothing."""
+        a, b = np.triu_indices(z.shape[0], 1)
+        nu = z[b] - z[a]
+        s = r[a] + r[b]
         try:
-            d2 = float(nu @ np.linalg.solve(r_a + r_b, nu))
+            w = np.linalg.solve(s, nu[:, :, None])[:, :, 0]
         except np.linalg.LinAlgError:
-            return False
-        return d2 <= self._gate_d2
+            w = _solve_each(s, nu)
+        with np.errstate(invalid="ignore"):
+            inside = np.einsum("ki,ki->k", nu, w) <= self._gate_d2
+        compatible = (ids[a] < 0) | (ids[b] < 0) | (ids[a] == ids[b])
+        same = np.zeros((z.shape[0], z.shape[0]), dtype=bool)
+        same[a, b] = inside & compatible
+        return same | same.T
 
     # ------------------------------------------------------------------ track management
 
     def _delete_timed_out(self, t_s: float) -> int:
-        before = len(self._tracks)
-        self._tracks = [t for t in self._tracks if not t_s - t.last_update_s > self._s.delete_after_s]
-        return before - len(self._tracks)
+        """Delete the tracks not updated for more than `delete_after_s` before `t_s`; returns how many."""
+        timed_out = t_s - self._tracks.last_update_s > self._s.delete_after_s
+        if not timed_out.any():
+            return 0
+        self._tracks = self._tracks.select(~timed_out)
+        return int(np.count_nonzero(timed_out))
 
-    def _resolve_identity_duplicates(self, updated: set[int]) -> int:
+    def _resolve_identity_duplicates(self, updated: np.ndarray) -> int:
         """Identities are unique: when a confirmed track with identity k was updated in this frame, any
         other track labelled k that was *not* updated is a stale copy (the target was re-acquired after a
         jump the gate could not follow) and is deleted at once rather than coasting as a ghost. Tracks
-        labelled k that were all updated in the same frame are kept: the data then really shows two."""
-        fresh_confirmed = {t.identity for t in self._tracks
-                           if t.identity >= 0 and t.is_confirmed and id(t) in updated}
-        if not fresh_confirmed:
+        labelled k that were all updated in the same frame are kept: the data then really shows two.
+        `updated` marks the tracks updated or started in this frame."""
+        identity = self._tracks.identity
+        fresh_confirmed = identity[updated & self._tracks.is_confirmed & (identity >= 0)]
+        if fresh_confirmed.size == 0:
             return 0
-        before = len(self._tracks)
-        self._tracks = [t for t in self._tracks if t.identity not in fresh_confirmed or id(t) in updated]
-        return before - len(self._tracks)
+        stale = ~updated & (identity[:, None] == fresh_confirmed[None, :]).any(axis=1)
+        if not stale.any():
+            return 0
+        self._tracks = self._tracks.select(~stale)
+        return int(np.count_nonzero(stale))
 
     def _drop_nonfinite(self) -> int:
         """Last line of defence against NaN: a filter whose state stopped being finite is deleted."""
-        before = len(self._tracks)
         # A sum is non-finite when any term is (or when it overflows, which is just as broken).
-        self._tracks = [t for t in self._tracks if math.isfinite(t.kf.x.sum() + t.kf.P.sum())]
-        return before - len(self._tracks)
+        with np.errstate(over="ignore", invalid="ignore"):
+            finite = np.isfinite(self._tracks.x.sum(axis=1) + self._tracks.P.sum(axis=(1, 2)))
+        if finite.all():
+            return 0
+        self._tracks = self._tracks.select(finite)
+        return int(np.count_nonzero(~finite))
+
+
+# ---------------------------------------------------------------------- batched Kalman filter
+#
+# filterpy's `KalmanFilter` filters one target per object, and its per-call overhead (≈ 6 µs predict,
+# 20 µs update) times every neighbour of every drone is what made the swarm tracker too slow for the
+# 20 Hz loop and the Monte Carlo simulator. These are the same equations as filterpy's `predict` and
+# `update` (`KalmanFilter.predict` / `.update`, Joseph form, S inverted with `np.linalg.inv`), written
+# once for a stack of tracks so that a frame costs a few NumPy calls whatever the number of tracks.
+# tests/test_tracker.py checks them against `filterpy.kalman.KalmanFilter` track by track.
+
+
+def _kf_predict(x: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Kalman predict of n tracks at once: x (n, 6), P (n, 6, 6); F and Q (6, 6) shared by all or
+    (n, 6, 6) one per track. Returns F x and F P Fᵀ + Q."""
+    FT = np.ascontiguousarray(np.swapaxes(F, -1, -2))  # contiguous, so that matmul takes its BLAS path
+    return (F @ x[:, :, None])[:, :, 0], F @ P @ FT + Q
+
+
+def _kf_update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Kalman update of n tracks at once with position measurements H = [I 0]: x (n, 6), P (n, 6, 6),
+    z (n, 3), R (n, 3, 3). Returns the posterior x and the Joseph-form P = (I-KH) P (I-KH)ᵀ + K R Kᵀ.
+    Multiplying by H = [I 0] only selects (filterpy's products with its zeros and ones are exact), so H
+    appears as slices."""
+    y = z - x[:, :3]                                        # y = z - H x
+    PHT = P[:, :, :3]                                       # P Hᵀ
+    K = PHT @ np.linalg.inv(PHT[:, :3, :] + R)              # K = P Hᵀ (H P Hᵀ + R)⁻¹
+    x = x + (K @ y[:, :, None])[:, :, 0]
+    I_KH = np.empty(P.shape)
+    I_KH[:] = _I6
+    I_KH[:, :, :3] -= K                                     # I - K H
+    P = I_KH @ P @ np.swapaxes(I_KH, 1, 2) + K @ R @ np.swapaxes(K, 1, 2)
+    return x, P
 
 
 # ---------------------------------------------------------------------- helpers
@@ -514,7 +597,7 @@ def _as_pose(position, yaw):
         y = float(yaw)
     except (TypeError, ValueError, OverflowError):
         return None, None
-    if not (np.all(np.isfinite(p)) and math.isfinite(y)) or np.max(np.abs(p)) > MAX_ABS_POSITION_M:
+    if not (np.isfinite(p).all() and math.isfinite(y)) or np.abs(p).max() > MAX_ABS_POSITION_M:
         return None, None
     return p, y
 
@@ -545,3 +628,14 @@ def _cholesky_each(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         except np.linalg.LinAlgError:
             pass
     return chol, ok
+
+
+def _solve_each(s: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Per-system solve for the rare batch in which one S is singular; its row of the result is NaN."""
+    w = np.full(v.shape, math.nan)
+    for k in range(s.shape[0]):
+        try:
+            w[k] = np.linalg.solve(s[k], v[k])
+        except np.linalg.LinAlgError:
+            pass
+    return w

@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
+from filterpy.kalman import KalmanFilter
+
 from pacnav_onboard.messages import DetectionFrame
 from pacnav_onboard.settings import TrackerSettings
-from pacnav_onboard.tracker import REJECT_REASONS, FrameReport, Tracker
+from pacnav_onboard.tracker import REJECT_REASONS, FrameReport, Tracker, _kf_predict, _kf_update
 
 DT = 0.05  # 20 Hz
 
@@ -499,6 +501,112 @@ def test_duplicate_detections_do_not_confirm_a_second_track():
         tracker.process(DetectionFrame.isotropic(k * DT, z, 0.05), np.zeros(3), 0.0)
     assert len(tracker.confirmed(19 * DT)) == 1 and tracker.track_count == 1
     assert tracker.counters["births_suppressed"] == 2 * 20
+
+
+# ---------------------------------------------------------------------- batched Kalman filter
+
+
+H_POSITION = np.hstack([np.eye(3), np.zeros((3, 3))])
+
+
+def random_spd(rng, n, dim, scale):
+    a = rng.normal(0.0, 1.0, (n, dim, dim))
+    return scale * (a @ np.swapaxes(a, 1, 2) / dim + 0.1 * np.eye(dim))
+
+
+def filterpy_kf(x, P, R=None):
+    kf = KalmanFilter(dim_x=6, dim_z=3)
+    kf.x, kf.P, kf.H = x.reshape(6, 1).copy(), P.copy(), H_POSITION.copy()
+    if R is not None:
+        kf.R = R.copy()
+    return kf
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_batched_predict_equals_filterpy_for_every_track(seed):
+    rng = np.random.default_rng(seed)
+    n = 7
+    tracker = Tracker(TrackerSettings(process_accel_std_m_s2=rng.uniform(0.5, 3.0)))
+    x = rng.normal(0.0, 10.0, (n, 6))
+    P = random_spd(rng, n, 6, 0.5)
+    dts = rng.uniform(-0.6, 1.2, n)  # a different step per track, backwards included
+    F = np.array([tracker._model(dt)[0] for dt in dts])
+    Q = np.array([tracker._model(dt)[1] for dt in dts])
+    x_one, P_one = _kf_predict(x, P, F, Q)
+    x_shared, P_shared = _kf_predict(x, P, F[0], Q[0])  # one step for all, as in a frame
+    for k in range(n):
+        kf = filterpy_kf(x[k], P[k])
+        kf.predict(F=F[k], Q=Q[k])
+        np.testing.assert_allclose(x_one[k], kf.x[:, 0], rtol=1e-12, atol=1e-10)
+        np.testing.assert_allclose(P_one[k], kf.P, rtol=1e-12, atol=1e-10)
+        kf = filterpy_kf(x[k], P[k])
+        kf.predict(F=F[0], Q=Q[0])
+        np.testing.assert_allclose(x_shared[k], kf.x[:, 0], rtol=1e-12, atol=1e-10)
+        np.testing.assert_allclose(P_shared[k], kf.P, rtol=1e-12, atol=1e-10)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_batched_update_equals_filterpy_for_every_track(seed):
+    rng = np.random.default_rng(seed)
+    n = 9
+    x = rng.normal(0.0, 10.0, (n, 6))
+    P = random_spd(rng, n, 6, rng.uniform(0.01, 2.0))
+    z = x[:, :3] + rng.normal(0.0, 1.0, (n, 3))
+    R = random_spd(rng, n, 3, rng.uniform(0.001, 1.0))
+    x_post, P_post = _kf_update(x, P, z, R)
+    for k in range(n):
+        kf = filterpy_kf(x[k], P[k])
+        kf.update(z[k], R=R[k])
+        np.testing.assert_allclose(x_post[k], kf.x[:, 0], rtol=1e-12, atol=1e-10)
+        np.testing.assert_allclose(P_post[k], kf.P, rtol=1e-10, atol=1e-12)
+
+
+def test_tracker_filters_exactly_like_one_filterpy_filter_per_target():
+    """End to end: three far-apart targets observed at irregular times (one frame late) from an observer
+    at the origin with yaw 0, so the ENU detections are the frame's own; each confirmed track must be
+    what a filterpy `KalmanFilter` started and run on that target's detections gives."""
+    settings = TrackerSettings()
+    tracker = Tracker(settings)
+    rng = np.random.default_rng(41)
+    std = 0.1
+    R = np.eye(3) * std**2
+    starts = np.array([[5.0, 0.0, 2.0], [-8.0, 6.0, 1.5], [0.0, -12.0, 3.0]])
+    velocity = np.array([[0.8, 0.2, 0.0], [-0.3, 0.5, 0.1], [0.0, 1.0, -0.1]])
+    times = [0.0, 0.05, 0.1, 0.2, 0.15, 0.3, 0.32, 0.45, 0.5, 0.9]  # 0.15 s arrives late
+    filters = []
+    for t in times:
+        z = starts + velocity * t + rng.normal(0.0, std, starts.shape)
+        report = tracker.process(DetectionFrame.isotropic(t, z, std), np.zeros(3), 0.0)
+        assert report.accepted == 3 and report.started + report.assigned == 3
+        if not filters:
+            for zk in z:
+                P0 = np.zeros((6, 6))
+                P0[:3, :3] = R
+                P0[3:, 3:] = np.eye(3) * settings.initial_speed_std_m_s**2
+                filters.append(filterpy_kf(np.concatenate([zk, np.zeros(3)]), P0, R))
+            t_prev = t
+            continue
+        F, Q = tracker._model(t - t_prev)
+        for kf, zk in zip(filters, z):
+            kf.predict(F=F, Q=Q)
+            kf.update(zk)
+        t_prev = t
+    tracks = tracker.confirmed(times[-1])
+    assert len(tracks) == 3
+    for tr, kf in zip(tracks, filters):
+        np.testing.assert_allclose(tr.position_enu_m, kf.x[:3, 0], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(tr.velocity_enu_m_s, kf.x[3:, 0], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(tr.position_covariance_m2, kf.P[:3, :3], rtol=1e-9, atol=1e-15)
+
+
+def test_singular_pair_covariance_does_not_raise():
+    """With a floor so small that its square underflows, two zero-covariance detections at one point
+    make S = R_a + R_b singular: they are not taken for one target, and nothing raises."""
+    tracker = Tracker(TrackerSettings(min_position_std_m=1e-200, confirm_hits=1, confirm_window=1))
+    frame = DetectionFrame(0.0, [[5.0, 0.0, 0.0], [5.0, 0.0, 0.0], [9.0, 0.0, 0.0]], np.zeros((3, 3, 3)), [-1] * 3)
+    report = tracker.process(frame, np.zeros(3), 0.0)
+    assert (report.accepted, report.started) == (3, 3)
+    assert tracker.counters["births_suppressed"] == 0
 
 
 # ---------------------------------------------------------------------- properties
