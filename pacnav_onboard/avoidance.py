@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -22,7 +24,7 @@ def avoidance_vector(position_enu_m: np.ndarray, obstacles_enu_m: np.ndarray, pr
     if obstacles_enu_m.size == 0:
         return np.zeros(2)
     offset = position_enu_m - obstacles_enu_m
-    distance = np.linalg.norm(offset, axis=1)
+    distance = np.hypot(offset[:, 0], offset[:, 1])
     clearance = np.maximum(distance - safety_radius_m, clamp_clearance_m)
     magnitude = np.maximum(0.0, 1.0 / clearance - 1.0 / influence_radius_m)
     active = (magnitude > 0.0) & (distance > 1e-9)
@@ -30,7 +32,7 @@ def avoidance_vector(position_enu_m: np.ndarray, obstacles_enu_m: np.ndarray, pr
         return np.zeros(2)
     away = offset[active] / distance[active, None]
     magnitude = magnitude[active]
-    if float(np.linalg.norm(previous_command_enu_m_s)) < repulsion_below_speed_m_s:
+    if math.hypot(*previous_command_enu_m_s) < repulsion_below_speed_m_s:
         directions = away
     else:
         alpha = 0.5 * np.pi * np.clip(clearance[active] / influence_radius_m, 0.0, 1.0)

@@ -9,9 +9,9 @@ import numpy as np
 
 def saturate(vector: np.ndarray, limit: float) -> np.ndarray:
     """Scale `vector` down to norm `limit`; non-finite vectors become zero (never fly on NaN)."""
-    if not np.all(np.isfinite(vector)):
+    norm = math.sqrt(float(vector @ vector))
+    if not math.isfinite(norm):
         return np.zeros_like(vector)
-    norm = float(np.linalg.norm(vector))
     return vector * (limit / norm) if norm > limit else vector
 
 
@@ -32,12 +32,12 @@ def heading(mode: str, current_yaw_rad: float, command_enu_m_s: np.ndarray, neig
     """Yaw setpoint: towards the mean bearing of visible neighbours (keeps them in a limited camera field
     of view) or along the motion; the current heading when neither defines a direction."""
     if mode == "neighbours" and neighbour_offsets_enu_m.size:
-        distance = np.linalg.norm(neighbour_offsets_enu_m, axis=1)
+        distance = np.hypot(neighbour_offsets_enu_m[:, 0], neighbour_offsets_enu_m[:, 1])
         near = distance > 1e-6
         if near.any():
             mean = (neighbour_offsets_enu_m[near] / distance[near, None]).mean(axis=0)
-            if np.linalg.norm(mean) > 1e-3:
+            if math.hypot(*mean) > 1e-3:
                 return math.atan2(mean[1], mean[0])
-    if np.linalg.norm(command_enu_m_s) > 0.1:
+    if math.hypot(command_enu_m_s[0], command_enu_m_s[1]) > 0.1:
         return math.atan2(command_enu_m_s[1], command_enu_m_s[0])
     return current_yaw_rad

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -11,7 +13,7 @@ def lookahead_point(position_enu_m: np.ndarray, target_enu_m: np.ndarray, lookah
     Bounding it keeps K^n (a_n − p_i) below the speed limit near the swarm, so the slow-down factor of
     eq. (5) is not hidden by saturation."""
     offset = target_enu_m - position_enu_m
-    distance = float(np.linalg.norm(offset))
+    distance = math.hypot(offset[0], offset[1])
     if distance <= lookahead_m or distance == 0.0:
         return target_enu_m
     return position_enu_m + offset * (lookahead_m / distance)
@@ -39,15 +41,13 @@ def uninformed_navigation(position_enu_m: np.ndarray, target_enu_m: np.ndarray, 
     clearance δ = ‖p̌_ij − p_i‖ − r is below R^f scaled by (δ/R^f)^8, so a follower does not run into
     the drone ahead (reference behaviour; DESIGN.md §4)."""
     n = navigation_gain * (lookahead_point(position_enu_m, target_enu_m, lookahead_m) - position_enu_m)
-    for neighbour in neighbours_enu_m:
-        offset = neighbour - position_enu_m
-        distance = float(np.linalg.norm(offset))
-        clearance = distance - safety_radius_m
-        if distance < 1e-9 or clearance >= proximity_radius_m:
-            continue
-        towards = offset / distance
+    offsets = neighbours_enu_m - position_enu_m
+    distances = np.hypot(offsets[:, 0], offsets[:, 1])
+    # sequential over the few close neighbours: each scaling acts on what the previous ones left
+    for k in np.flatnonzero((distances > 1e-9) & (distances - safety_radius_m < proximity_radius_m)):
+        towards = offsets[k] / distances[k]
         component = float(n @ towards)
         if component > 0.0:
-            scale = (max(clearance, 0.0) / proximity_radius_m) ** 8
+            scale = (max(distances[k] - safety_radius_m, 0.0) / proximity_radius_m) ** 8
             n = n - (1.0 - scale) * component * towards
     return n

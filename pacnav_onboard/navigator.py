@@ -8,6 +8,7 @@ a comparison between them measures only the choice of target and navigation vect
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Mapping, Protocol
 
 import numpy as np
@@ -29,6 +30,11 @@ class NavigationContext:
     histories: PathHistories            # H_ij for every track in `tracks`
     goal_enu_m: np.ndarray | None       # g, (2,), only on informed drones
     settings: PlannerSettings
+
+    @cached_property
+    def neighbours_enu_m(self) -> np.ndarray:
+        """p̌_ij of every track, horizontal, (n, 2)."""
+        return np.array([t.position_enu_m[:2] for t in self.tracks]).reshape(-1, 2)
 
 
 @dataclass(frozen=True, eq=False)

@@ -48,8 +48,9 @@ class PacnavNavigator:
     def decide(self, context: NavigationContext) -> NavigationDecision:
         s = context.settings
         p = context.position_enu_m
-        neighbours = np.array([t.position_enu_m[:2] for t in context.tracks]).reshape(-1, 2)
-        distances = np.linalg.norm(neighbours - p, axis=1)
+        neighbours = context.neighbours_enu_m
+        offsets = neighbours - p
+        distances = np.hypot(offsets[:, 0], offsets[:, 1])
 
         if context.goal_enu_m is not None:   # informed: f_ig = 1, eq. (5)
             slowdown = informed_slowdown(distances, s.proximity_radius_m, s.min_normalised_speed)

@@ -87,12 +87,13 @@ class Pipeline:
         self.histories.update(tracks, now_s)
 
         p = own_state.position_enu_m[:2]
-        decision = self.navigator.decide(NavigationContext(
+        context = NavigationContext(
             t_s=now_s, position_enu_m=p, velocity_enu_m_s=own_state.velocity_enu_m_s[:2],
             previous_command_enu_m_s=self.previous_command_enu_m_s, tracks=tracks, histories=self.histories,
-            goal_enu_m=self.goal_enu_m, settings=s))
+            goal_enu_m=self.goal_enu_m, settings=s)
+        decision = self.navigator.decide(context)
 
-        neighbours = np.array([t.position_enu_m[:2] for t in tracks]).reshape(-1, 2)
+        neighbours = context.neighbours_enu_m
         scan_points = self._obstacles_from(scan)
         obstacles = np.concatenate([scan_points, neighbours]) if len(neighbours) else scan_points
         c = avoidance_vector(p, obstacles, self.previous_command_enu_m_s, s.safety_radius_m,

@@ -1,0 +1,441 @@
+"""The onboard service: the asyncio shell around the pipeline and the supervisor (DESIGN.md §8).
+
+Structure: one TaskGroup with named tasks — `control` (the pipeline, the supervisor, the heartbeat and
+the setpoint stream, on absolute deadlines at planner.rate_hz), `telemetry`, and one `action:<name>`
+task per autopilot request (arm, take-off, offboard, hold, land; each bounded by a timeout scope). The
+autopilot link and the sensor subscription are context managers around the group, so nothing outlives
+it. Setpoints and the heartbeat leave from the control loop only: if the loop stalls, the stream stops
+and the autopilot's own failsafe takes over instead of a thread flying on the last setpoint.
+
+Sensor data arrives on Zenoh's threads and crosses into the loop with `call_soon_threadsafe` into the
+`Inbox`. Overflow policy: detection frames queue up to service.detection_queue_frames between two ticks,
+beyond which the oldest are dropped and counted; the scan is a latest-value slot (a newer scan replaces an
+unconsumed one, counted); operator requests queue up to 8. Bad payloads are counted per reason and logged
+at most once per service.log_interval_s per kind.
+
+Exit codes: 0 after SIGTERM/SIGINT (zero velocity, hold or land, exit within 2 s); 1 after a crash in
+any task (zero velocity and hold first), so systemd's Restart=on-failure restarts the service.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import logging
+import math
+import os
+import signal
+import sys
+from typing import Any
+
+from drivers.autopilot import AutopilotLink, AutopilotStatus, Mode
+from drivers.payloads import Reject, Telemetry, TrackSummary
+from drivers.sensor_source import Channel, SensorSource, TelemetrySink
+
+from . import supervisor as sv
+from .clock import Clock, SystemClock
+from .messages import DetectionFrame, Scan, VelocityCommand
+from .pipeline import Pipeline, PipelineOutput
+from .sd_notify import Notifier
+from .settings import OnboardConfig
+
+log = logging.getLogger("pacnav.service")
+
+REQUEST_QUEUE = 8
+#: bounds the autopilot calls of the crash failsafe, so a dead link cannot hold up the exit
+FAULT_ACTION_TIMEOUT_S = 1.0
+
+
+class _Exit(Exception):
+    """Raised by the control task to end the task group with an exit code."""
+
+    def __init__(self, code: int) -> None:
+        super().__init__(code)
+        self.code = code
+
+
+class RateLimitedLog:
+    """At most one line per key per interval; the next line says how many were suppressed."""
+
+    def __init__(self, logger: logging.Logger, clock: Clock, interval_s: float) -> None:
+        self.logger, self.clock, self.interval_s = logger, clock, interval_s
+        self._last: dict[str, float] = {}
+        self._suppressed: collections.Counter[str] = collections.Counter()
+
+    def __call__(self, level: int, key: str, message: str) -> None:
+        now = self.clock.now()
+        if now - self._last.get(key, -math.inf) < self.interval_s:
+            self._suppressed[key] += 1
+            return
+        self._last[key] = now
+        suppressed = self._suppressed.pop(key, 0)
+        self.logger.log(level, message + (f" ({suppressed} similar suppressed)" if suppressed else ""))
+
+
+class Inbox:
+    """The latest inputs, owned by the loop thread (values arrive through `call_soon_threadsafe`)."""
+
+    def __init__(self, max_frames: int, counters: collections.Counter[str]) -> None:
+        self.frames: collections.deque[DetectionFrame] = collections.deque(maxlen=max_frames)
+        self.requests: collections.deque[sv.Request] = collections.deque(maxlen=REQUEST_QUEUE)
+        self.scan: Scan | None = None
+        self._scan_consumed = True
+        self.counters = counters
+
+    def put_detections(self, frame: DetectionFrame) -> None:
+        self.counters["detections.received"] += 1
+        if len(self.frames) == self.frames.maxlen:
+            self.counters["detections.dropped"] += 1  # deque(maxlen) drops the oldest
+        self.frames.append(frame)
+
+    def put_scan(self, scan: Scan) -> None:
+        self.counters["scans.received"] += 1
+        if not self._scan_consumed:
+            self.counters["scans.replaced"] += 1
+        self.scan, self._scan_consumed = scan, False
+
+    def put_request(self, request: sv.Request) -> None:
+        self.requests.append(request)
+
+    def take_frames(self) -> tuple[DetectionFrame, ...]:
+        frames = tuple(self.frames)
+        self.frames.clear()
+        return frames
+
+    def take_requests(self) -> tuple[sv.Request, ...]:
+        requests = tuple(self.requests)
+        self.requests.clear()
+        return requests
+
+    def latest_scan(self) -> Scan | None:
+        self._scan_consumed = True
+        return self.scan
+
+
+class LoopHandoff:
+    """The SensorHandler given to the backend: runs on its threads, forwards into the loop."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, inbox: Inbox, on_reject) -> None:
+        self._loop, self._inbox, self._on_reject = loop, inbox, on_reject
+
+    def _forward(self, fn, *args) -> None:
+        try:
+            self._loop.call_soon_threadsafe(fn, *args)
+        except RuntimeError:
+            pass  # the loop closed while Zenoh was still delivering: nobody is left to act on it
+
+    def on_detections(self, frame: DetectionFrame) -> None:
+        self._forward(self._inbox.put_detections, frame)
+
+    def on_scan(self, scan: Scan) -> None:
+        self._forward(self._inbox.put_scan, scan)
+
+    def on_request(self, request: sv.Request) -> None:
+        self._forward(self._inbox.put_request, request)
+
+    def on_reject(self, channel: Channel, reject: Reject) -> None:
+        self._forward(self._on_reject, channel, reject)
+
+
+def _inputs(status: AutopilotStatus, now_s: float, wall_s: float, scan: Scan | None, yaw_rad: float,
+            command: VelocityCommand | None, requests, outcomes, shutdown: bool) -> sv.Inputs:
+    state = status.state
+    return sv.Inputs(
+        now_s=now_s, link_up=status.link_up, armed=status.armed, in_air=status.in_air,
+        offboard=status.mode is Mode.OFFBOARD, holding=status.mode is Mode.HOLD, mode=status.mode.value,
+        external_mode_change=status.mode_changed_externally,
+        altitude_m=None if state is None else float(state.position_enu_m[2]), yaw_rad=yaw_rad,
+        # the link stamps its state and its status on one clock, whatever that clock is
+        state_age_s=math.inf if state is None else status.t_s - state.t_s,
+        scan_age_s=math.inf if scan is None else wall_s - scan.t_s,
+        command=command, requests=tuple(requests), outcomes=tuple(outcomes), shutdown=shutdown)
+
+
+class Service:
+    def __init__(self, config: OnboardConfig, clock: Clock, link: AutopilotLink, sensors: SensorSource,
+                 telemetry: TelemetrySink, notifier: Notifier, pipeline: Pipeline | None = None) -> None:
+        self.config, self.clock, self.link = config, clock, link
+        self.sensors, self.telemetry, self.notifier = sensors, telemetry, notifier
+        self.pipeline = pipeline if pipeline is not None else Pipeline(config)
+        self.sv_config = sv.SupervisorConfig.from_config(config)
+        self.sv_state = sv.SupervisorState()
+        self.counters: collections.Counter[str] = collections.Counter()
+        self.inbox = Inbox(config.service.detection_queue_frames, self.counters)
+        self.limited = RateLimitedLog(log, clock, config.service.log_interval_s)
+        self.shutdown_requested = False
+        self._outcomes: list[sv.Outcome] = []
+        self._actions: dict[sv.Action, asyncio.Task] = {}
+        self._group: asyncio.TaskGroup | None = None
+        self._last_inputs: sv.Inputs | None = None
+        self._last_output: sv.Output | None = None
+        self._last_pipeline: PipelineOutput | None = None
+        self._last_status: AutopilotStatus | None = None
+        self._failsafe: str | None = None
+        self._yaw_rad = 0.0
+        self._next_watchdog_s = -math.inf
+
+    # -- entry ---------------------------------------------------------------------------------------
+
+    async def run(self) -> int:
+        loop = asyncio.get_running_loop()
+        handoff = LoopHandoff(loop, self.inbox, self._on_reject)
+        signals = self._install_signal_handlers(loop)
+        code = 1
+        try:
+            with self.sensors.subscribe(handoff):
+                async with asyncio.TaskGroup() as group:
+                    self._group = group
+                    group.create_task(self._control_loop(), name="control")
+                    group.create_task(self._telemetry_loop(), name="telemetry")
+        except* _Exit as exits:
+            code = exits.exceptions[0].code
+        except* Exception as crashes:
+            for crash in crashes.exceptions:
+                log.error("crash: %s: %s", type(crash).__name__, crash, exc_info=crash)
+            await self._fault_failsafe()
+            code = 1
+        finally:
+            for sig in signals:
+                loop.remove_signal_handler(sig)
+            self.notifier.stopping(f"exiting with code {code}")
+        log.info("exit %d", code)
+        return code
+
+    def request_shutdown(self, reason: str = "") -> None:
+        if not self.shutdown_requested:
+            log.info("shutdown requested%s", f" ({reason})" if reason else "")
+        self.shutdown_requested = True
+
+    def _install_signal_handlers(self, loop: asyncio.AbstractEventLoop) -> list[int]:
+        installed = []
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            try:
+                loop.add_signal_handler(sig, self.request_shutdown, signal.Signals(sig).name)
+                installed.append(sig)
+            except (NotImplementedError, RuntimeError, ValueError):
+                pass  # not on the main thread (embedded in a test or a tool): the caller stops us
+        return installed
+
+    # -- control -------------------------------------------------------------------------------------
+
+    async def _control_loop(self) -> None:
+        period = 1.0 / self.config.planner.rate_hz
+        start, k = self.clock.now(), 0
+        self.notifier.ready("connecting")
+        while True:
+            self._tick()
+            k += 1
+            now = self.clock.now()
+            if now > start + k * period:  # overran: skip the missed ticks rather than burst to catch up
+                missed = math.floor((now - start) / period) - k + 1
+                self.counters["control.overruns"] += 1
+                self.counters["control.skipped_ticks"] += missed
+                k += missed
+            await self.clock.sleep_until(start + k * period)
+
+    def _tick(self) -> None:
+        now, wall = self.clock.now(), self.clock.time()
+        status = self.link.status()
+        self._last_status = status
+        frames, requests = self.inbox.take_frames(), self.inbox.take_requests()
+        outcomes, self._outcomes = self._outcomes, []
+        scan = self.inbox.latest_scan()
+        state = status.state
+        if state is not None:
+            self._yaw_rad = state.yaw_rad
+        fresh = state is not None and status.t_s - state.t_s <= self.config.service.state_timeout_s
+        result = None
+        if fresh:
+            scan_in = scan if scan is not None and wall - scan.t_s <= self.config.service.scan_timeout_s else None
+            result = self.pipeline.step(state, frames, scan_in, wall)
+            self._last_pipeline = result
+            for reason, count in result.diagnostics.rejected_detections.items():
+                self.counters[f"tracker.rejected.{reason}"] += count
+        elif frames:
+            self.counters["detections.discarded_without_state"] += len(frames)
+
+        inputs = _inputs(status, now, wall, scan, self._yaw_rad, result.command if result else None,
+                         requests, outcomes, self.shutdown_requested)
+        previous_phase = self.sv_state.phase
+        self.sv_state, out = sv.step(self.sv_state, inputs, self.sv_config)
+        self._last_inputs, self._last_output = inputs, out
+
+        if out.heartbeat:
+            self.link.send_heartbeat()
+        if out.command is not None:
+            self.link.send_velocity(out.command)
+            self.counters["setpoints.sent"] += 1
+        for action in out.actions:
+            self._start_action(action)
+        for event in out.events:
+            log.info("%s", event)
+        if out.health.phase is not previous_phase:
+            self.notifier.status(out.health.phase.value)
+        self._log_failsafe(out.health.failsafe)
+        self._ping_watchdog(now)
+        if out.exit_code is not None:
+            raise _Exit(out.exit_code)
+
+    def _log_failsafe(self, failsafe: str | None) -> None:
+        if failsafe == self._failsafe:
+            return
+        if failsafe is None:
+            self.limited(logging.INFO, "failsafe", f"failsafe cleared ({self._failsafe}): navigating")
+        else:
+            self.counters[f"failsafe.{failsafe}"] += 1
+            self.limited(logging.WARNING, "failsafe", f"failsafe {failsafe}: streaming zero velocity")
+        self._failsafe = failsafe
+
+    def _ping_watchdog(self, now: float) -> None:
+        interval = self.notifier.watchdog_interval_s
+        if interval is not None and now >= self._next_watchdog_s:
+            self.notifier.watchdog()
+            self._next_watchdog_s = now + interval / 4  # systemd's advice: ping well within WatchdogSec
+
+    def _on_reject(self, channel: Channel, reject: Reject) -> None:
+        self.counters[f"rejected.{channel.value}.{reject.reason}"] += 1
+        self.limited(logging.WARNING, f"reject.{channel.value}.{reject.reason}",
+                     f"rejected {channel.value} payload: {reject}")
+
+    # -- autopilot actions ---------------------------------------------------------------------------
+
+    def _start_action(self, action: sv.Action) -> None:
+        if action in (sv.Action.HOLD, sv.Action.LAND):  # hold and land pre-empt whatever is in flight
+            for task in self._actions.values():
+                task.cancel()
+        assert self._group is not None
+        self._actions[action] = self._group.create_task(self._run_action(action), name=f"action:{action.value}")
+
+    async def _call(self, action: sv.Action) -> None:
+        calls = {sv.Action.ARM: self.link.arm, sv.Action.START_OFFBOARD: self.link.start_offboard,
+                 sv.Action.HOLD: self.link.hold, sv.Action.LAND: self.link.land,
+                 sv.Action.TAKEOFF: lambda: self.link.takeoff(self.config.autopilot.takeoff_altitude_m)}
+        await calls[action]()
+
+    async def _run_action(self, action: sv.Action) -> None:
+        ok, detail = False, ""
+        try:
+            async with asyncio.timeout(self.config.service.action_timeout_s):
+                await self._call(action)
+            ok = True
+        except TimeoutError:
+            detail = "no answer before action_timeout_s"
+        except asyncio.CancelledError:
+            detail = "pre-empted"
+            raise
+        except Exception as exc:  # the autopilot refused, or the link failed: an outcome, not a crash
+            detail = f"{type(exc).__name__}: {exc}"
+        finally:
+            self._outcomes.append(sv.Outcome(action, ok, detail))
+            if self._actions.get(action) is asyncio.current_task():
+                del self._actions[action]
+            (log.info if ok else log.warning)("%s %s%s", action.value, "done" if ok else "failed",
+                                              f": {detail}" if detail else "")
+
+    async def _fault_failsafe(self) -> None:
+        """After a crash: zero velocity and hold (if this service was commanding), bounded in time."""
+        if self._last_inputs is None:
+            return
+        out = sv.on_fault(self.sv_state, self._last_inputs, self.sv_config)
+        try:
+            if out.command is not None:
+                self.link.send_velocity(out.command)
+            for action in out.actions:
+                async with asyncio.timeout(FAULT_ACTION_TIMEOUT_S):
+                    await self._call(action)
+            log.warning("fault failsafe: %s", "zero velocity and " + ", ".join(a.value for a in out.actions)
+                        if out.command is not None else "not commanding, nothing to do")
+        except Exception as exc:
+            log.error("fault failsafe incomplete: %s: %s", type(exc).__name__, exc)
+
+    # -- telemetry -----------------------------------------------------------------------------------
+
+    async def _telemetry_loop(self) -> None:
+        period = 1.0 / self.config.service.telemetry_rate_hz
+        start, k = self.clock.now(), 0
+        while True:
+            k += 1
+            await self.clock.sleep_until(start + k * period)
+            if self._last_output is not None:
+                self.telemetry.publish(self.snapshot())
+                self.counters["telemetry.published"] += 1
+            k = max(k, math.floor((self.clock.now() - start) / period))
+
+    def snapshot(self) -> Telemetry:
+        status, out, result = self._last_status, self._last_output, self._last_pipeline
+        state = status.state if status is not None else None
+        command = out.command if out is not None else None
+        health: dict[str, Any] = {}
+        if out is not None:
+            h = out.health
+            health = {"link_up": h.link_up, "state_fresh": h.state_fresh, "scan_fresh": h.scan_fresh,
+                      "streaming": h.streaming, "failsafe": h.failsafe, "external_control": h.external_control}
+        if status is not None:
+            health.update(mode=status.mode.value, armed=status.armed, in_air=status.in_air,
+                          flavour=status.flavour.value)
+        d = result.diagnostics if result is not None else None
+        return Telemetry(
+            t_s=self.clock.time(), uav=self.config.service.uav, phase=self.sv_state.phase.value,
+            position_enu_m=None if state is None else tuple(state.position_enu_m),
+            velocity_enu_m_s=None if state is None else tuple(state.velocity_enu_m_s),
+            yaw_rad=None if state is None else state.yaw_rad,
+            command_enu_m_s=None if command is None else tuple(command.velocity_enu_m_s),
+            command_yaw_rad=None if command is None else command.yaw_rad,
+            informed=self.config.mission.goal_enu_m is not None,
+            target_id=None if d is None else d.target_id,
+            target_enu_m=None if d is None or d.target_enu_m is None else tuple(d.target_enu_m),
+            tracks=() if d is None else tuple(
+                TrackSummary(t.track_id, t.identity, tuple(t.position_enu_m), tuple(t.velocity_enu_m_s))
+                for t in d.tracks),
+            health=health,
+            counters={**self.counters, "autopilot.packets_rejected": status.packets_rejected if status else 0})
+
+
+async def run_service(config: OnboardConfig, *, clock: Clock = SystemClock(), autopilot: AutopilotLink | None = None,
+                      sensors: SensorSource | None = None, telemetry: TelemetrySink | None = None,
+                      notifier: Notifier | None = None, pipeline: Pipeline | None = None) -> int:
+    """Run the service until SIGTERM/SIGINT (exit 0) or a crash (exit 1). Backends not given are opened
+    from the config: the autopilot link by `drivers.links.open_autopilot`, sensors and telemetry on Zenoh."""
+    async with contextlib.AsyncExitStack() as stack:
+        if autopilot is None:
+            from drivers.links import open_autopilot
+
+            autopilot = open_autopilot(config)
+        if sensors is None or telemetry is None:
+            from drivers.zenoh_io import ZenohIO
+
+            io = stack.enter_context(ZenohIO(config.zenoh, config.service.uav))
+            sensors, telemetry = sensors or io, telemetry or io
+        link = await stack.enter_async_context(autopilot)
+        service = Service(config, clock, link, sensors, telemetry, notifier or Notifier(), pipeline)
+        log.info("started: uav %s, %s Hz, autopilot %s via %s", config.service.uav, config.planner.rate_hz,
+                 config.autopilot.connection, config.autopilot.backend)
+        return await service.run()
+
+
+class JournalFormatter(logging.Formatter):
+    """Plain lines; under journald (JOURNAL_STREAM set) prefixed with the syslog priority, '<4>', which
+    journald turns into the entry's priority. journald adds the timestamp, so none is printed."""
+
+    PRIORITY = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3, logging.CRITICAL: 2}
+
+    def __init__(self, journal: bool) -> None:
+        super().__init__("%(name)s: %(message)s" if journal else "%(asctime)s %(levelname)s %(name)s: %(message)s")
+        self.journal = journal
+
+    def format(self, record: logging.LogRecord) -> str:
+        line = super().format(record)
+        return f"<{self.PRIORITY.get(record.levelno, 6)}>{line}" if self.journal else line
+
+
+def configure_logging(level: int = logging.INFO) -> None:
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(JournalFormatter(journal="JOURNAL_STREAM" in os.environ))
+    logging.basicConfig(level=level, handlers=[handler], force=True)
+
+
+def run(config: OnboardConfig) -> int:
+    """Entry point of `pacnav-onboard --config FILE`."""
+    configure_logging()
+    return asyncio.run(run_service(config))
