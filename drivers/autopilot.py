@@ -81,3 +81,8 @@ class AutopilotLink(Protocol):
     async def hold(self) -> None: ...
 
     async def land(self) -> None: ...
+
+
+class AutopilotCommandError(RuntimeError):
+    """A command the autopilot refused, did not acknowledge, or that cannot be sent in the link's
+    current state (link down, no fresh state, no setpoint stream); the message says which."""

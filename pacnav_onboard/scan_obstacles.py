@@ -23,14 +23,15 @@ def scan_obstacles_enu(scan: Scan, position_enu_m: np.ndarray, yaw_rad: float, c
     angles = scan.angles_rad[index] + yaw_rad
     r = ranges[index]
     points = np.stack([r * np.cos(angles), r * np.sin(angles)], axis=1)
-    gaps = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    steps = np.diff(points, axis=0)
+    gaps = np.hypot(steps[:, 0], steps[:, 1])
     # a missed beam between two hits also splits: a gap in the scan is open space
     breaks = (gaps > cluster_gap_m) | (np.diff(index) > 1)
     cluster = np.concatenate([[0], np.cumsum(breaks)])
-    full_circle = np.ptp(scan.angles_rad) + np.median(np.abs(np.diff(scan.angles_rad))) >= 2 * np.pi - 1e-6 \
-        if scan.angles_rad.size > 1 else False
+    a = scan.angles_rad
+    full_circle = a.size > 1 and abs(a[-1] - a[0]) + abs(a[1] - a[0]) >= 2 * np.pi - 1e-6
     if full_circle and cluster[-1] > 0 and index[0] == 0 and index[-1] == ranges.size - 1 \
-            and np.linalg.norm(points[0] - points[-1]) <= cluster_gap_m:
+            and np.hypot(*(points[0] - points[-1])) <= cluster_gap_m:
         cluster[cluster == cluster[-1]] = 0   # the obstacle straddles the scan's seam
     order = np.lexsort((r, cluster))
     first = np.concatenate([[True], np.diff(cluster[order]) != 0])

@@ -1,0 +1,118 @@
+"""Zenoh backend of the sensor and telemetry ports (DESIGN.md §7, docs/zenoh.md).
+
+One session per process: peer mode by default, multicast scouting off (a drone's data stays on the
+endpoints it is told about), explicit listen/connect endpoints from the config. `router` mode lets a
+Python process act as the rendezvous point where `zenohd` is not available. Sensor data is published
+with `express` (no batching: latency matters more than throughput here) and the default DROP congestion
+control, so a stalled subscriber never blocks a publisher.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import threading
+from typing import Callable, ContextManager, Iterator
+
+import zenoh
+
+from pacnav_onboard.messages import DetectionFrame, Scan
+from pacnav_onboard.settings import ZenohSettings
+from pacnav_onboard.supervisor import Request
+
+from . import payloads
+from .payloads import Reject, Telemetry
+from .sensor_source import INPUTS, Channel, SensorHandler, dispatch
+
+
+def key_expr(settings: ZenohSettings, uav: str, channel: Channel) -> str:
+    return f"{settings.key_prefix}/{uav}/{channel.value}"
+
+
+def session_config(settings: ZenohSettings) -> zenoh.Config:
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(settings.mode))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    if settings.mode != "client":  # clients only connect
+        config.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
+    return config
+
+
+class ZenohIO:
+    """One drone's Zenoh endpoints: SensorSource, TelemetrySink, SensorPublisher and TelemetrySource.
+
+    Use as a context manager; it owns the session. Zenoh calls subscriber callbacks on its own threads.
+    """
+
+    def __init__(self, settings: ZenohSettings, uav: str) -> None:
+        self.settings, self.uav = settings, uav
+        self._session: zenoh.Session | None = None
+        self._publishers: dict[Channel, zenoh.Publisher] = {}
+        self._lock = threading.Lock()  # producers may publish from several threads
+
+    def __enter__(self) -> ZenohIO:
+        zenoh.try_init_log_from_env()  # Zenoh's own logs only when RUST_LOG asks for them
+        self._session = zenoh.open(session_config(self.settings))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        with self._lock:
+            for publisher in self._publishers.values():
+                publisher.undeclare()
+            self._publishers.clear()
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+
+    @property
+    def session(self) -> zenoh.Session:
+        if self._session is None:
+            raise RuntimeError("ZenohIO used outside its context")
+        return self._session
+
+    def key(self, channel: Channel) -> str:
+        return key_expr(self.settings, self.uav, channel)
+
+    @contextlib.contextmanager
+    def _subscription(self, channel: Channel, on_payload: Callable[[bytes], None]) -> Iterator[None]:
+        subscriber = self.session.declare_subscriber(
+            self.key(channel), lambda sample: on_payload(sample.payload.to_bytes()))
+        try:
+            yield
+        finally:
+            if self._session is not None:
+                subscriber.undeclare()
+
+    @contextlib.contextmanager
+    def subscribe(self, handler: SensorHandler) -> Iterator[None]:
+        with contextlib.ExitStack() as stack:
+            for channel in INPUTS:
+                stack.enter_context(self._subscription(channel, lambda p, c=channel: dispatch(c, p, handler)))
+            yield
+
+    def subscribe_telemetry(self, callback: Callable[[Telemetry | Reject], None]) -> ContextManager[None]:
+        return self._subscription(Channel.TELEMETRY, lambda p: callback(payloads.decode_telemetry(p)))
+
+    def _put(self, channel: Channel, payload: bytes) -> None:
+        with self._lock:
+            publisher = self._publishers.get(channel)
+            if publisher is None:
+                publisher = self.session.declare_publisher(self.key(channel), express=True)
+                self._publishers[channel] = publisher
+        publisher.put(payload)
+
+    def publish(self, telemetry: Telemetry) -> None:
+        self._put(Channel.TELEMETRY, payloads.encode_telemetry(telemetry))
+
+    def publish_detections(self, frame: DetectionFrame) -> None:
+        self._put(Channel.DETECTIONS, payloads.encode_detections(frame))
+
+    def publish_scan(self, scan: Scan) -> None:
+        self._put(Channel.SCAN, payloads.encode_scan(scan))
+
+    def publish_request(self, request: Request) -> None:
+        self._put(Channel.COMMAND, payloads.encode_request(request))
+
+    def publish_raw(self, channel: Channel, payload: bytes) -> None:
+        self._put(channel, payload)
