@@ -34,10 +34,12 @@ class Notifier:
         try:
             if self._socket is None:
                 self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+                # never block the control loop: a datagram socket whose reader lags blocks the sender
+                self._socket.setblocking(False)
             self._socket.sendto("\n".join(assignments).encode(), self._address)
             return True
         except OSError:
-            return False  # systemd gone or socket full: readiness is best effort, never fatal
+            return False  # systemd gone or its queue full: notification is best effort, never fatal
 
     def ready(self, status: str = "") -> bool:
         return self.notify("READY=1", *([f"STATUS={status}"] if status else []))

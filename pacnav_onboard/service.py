@@ -73,6 +73,34 @@ class RateLimitedLog:
         self.logger.log(level, message + (f" ({suppressed} similar suppressed)" if suppressed else ""))
 
 
+class ChangeLog:
+    """Logs a changing condition (e.g. the failsafe reason) at most once per interval, and always prints
+    the latest value within one interval, so the last line in the journal tells the truth."""
+
+    def __init__(self, logger: logging.Logger, clock: Clock, interval_s: float, describe) -> None:
+        self.logger, self.clock, self.interval_s, self.describe = logger, clock, interval_s, describe
+        self._value = None
+        self._changes = 0
+        self._last = -math.inf
+
+    def update(self, value) -> None:
+        """Call every tick with the current value."""
+        if value != self._value:
+            self._value, self._changes = value, self._changes + 1
+        now = self.clock.now()
+        if self._changes and now - self._last >= self.interval_s:
+            level, message = self.describe(value)
+            skipped = self._changes - 1
+            self.logger.log(level, message + (f" ({skipped} changes in between not logged)" if skipped else ""))
+            self._changes, self._last = 0, now
+
+
+def _describe_failsafe(failsafe: str | None) -> tuple[int, str]:
+    if failsafe is None:
+        return logging.INFO, "failsafe cleared: streaming the pipeline's command"
+    return logging.WARNING, f"failsafe {failsafe}: streaming zero velocity"
+
+
 class Inbox:
     """The latest inputs, owned by the loop thread (values arrive through `call_soon_threadsafe`)."""
 
@@ -138,6 +166,12 @@ class LoopHandoff:
         self._forward(self._on_reject, channel, reject)
 
 
+def state_age_s(status: AutopilotStatus) -> float:
+    """Age of the link's local position; the link stamps its state and its status on one clock,
+    whatever that clock is."""
+    return math.inf if status.state is None else status.t_s - status.state.t_s
+
+
 def _inputs(status: AutopilotStatus, now_s: float, wall_s: float, scan: Scan | None, yaw_rad: float,
             command: VelocityCommand | None, requests, outcomes, shutdown: bool) -> sv.Inputs:
     state = status.state
@@ -146,8 +180,7 @@ def _inputs(status: AutopilotStatus, now_s: float, wall_s: float, scan: Scan | N
         offboard=status.mode is Mode.OFFBOARD, holding=status.mode is Mode.HOLD, mode=status.mode.value,
         external_mode_change=status.mode_changed_externally,
         altitude_m=None if state is None else float(state.position_enu_m[2]), yaw_rad=yaw_rad,
-        # the link stamps its state and its status on one clock, whatever that clock is
-        state_age_s=math.inf if state is None else status.t_s - state.t_s,
+        state_age_s=state_age_s(status),
         scan_age_s=math.inf if scan is None else wall_s - scan.t_s,
         command=command, requests=tuple(requests), outcomes=tuple(outcomes), shutdown=shutdown)
 
@@ -163,6 +196,7 @@ class Service:
         self.counters: collections.Counter[str] = collections.Counter()
         self.inbox = Inbox(config.service.detection_queue_frames, self.counters)
         self.limited = RateLimitedLog(log, clock, config.service.log_interval_s)
+        self.failsafe_log = ChangeLog(log, clock, config.service.log_interval_s, _describe_failsafe)
         self.shutdown_requested = False
         self._outcomes: list[sv.Outcome] = []
         self._actions: dict[sv.Action, asyncio.Task] = {}
@@ -171,8 +205,8 @@ class Service:
         self._last_output: sv.Output | None = None
         self._last_pipeline: PipelineOutput | None = None
         self._last_status: AutopilotStatus | None = None
-        self._failsafe: str | None = None
         self._yaw_rad = 0.0
+        self._last_failsafe: str | None = None
         self._next_watchdog_s = -math.inf
 
     # -- entry ---------------------------------------------------------------------------------------
@@ -244,9 +278,8 @@ class Service:
         state = status.state
         if state is not None:
             self._yaw_rad = state.yaw_rad
-        fresh = state is not None and status.t_s - state.t_s <= self.config.service.state_timeout_s
         result = None
-        if fresh:
+        if state is not None and state_age_s(status) <= self.config.service.state_timeout_s:
             scan_in = scan if scan is not None and wall - scan.t_s <= self.config.service.scan_timeout_s else None
             result = self.pipeline.step(state, frames, scan_in, wall)
             self._last_pipeline = result
@@ -272,20 +305,14 @@ class Service:
             log.info("%s", event)
         if out.health.phase is not previous_phase:
             self.notifier.status(out.health.phase.value)
-        self._log_failsafe(out.health.failsafe)
+        failsafe = out.health.failsafe
+        if failsafe is not None and failsafe != self._last_failsafe:
+            self.counters[f"failsafe.{failsafe}"] += 1
+        self._last_failsafe = failsafe
+        self.failsafe_log.update(failsafe)
         self._ping_watchdog(now)
         if out.exit_code is not None:
             raise _Exit(out.exit_code)
-
-    def _log_failsafe(self, failsafe: str | None) -> None:
-        if failsafe == self._failsafe:
-            return
-        if failsafe is None:
-            self.limited(logging.INFO, "failsafe", f"failsafe cleared ({self._failsafe}): navigating")
-        else:
-            self.counters[f"failsafe.{failsafe}"] += 1
-            self.limited(logging.WARNING, "failsafe", f"failsafe {failsafe}: streaming zero velocity")
-        self._failsafe = failsafe
 
     def _ping_watchdog(self, now: float) -> None:
         interval = self.notifier.watchdog_interval_s
@@ -398,10 +425,12 @@ async def run_service(config: OnboardConfig, *, clock: Clock = SystemClock(), au
     """Run the service until SIGTERM/SIGINT (exit 0) or a crash (exit 1). Backends not given are opened
     from the config: the autopilot link by `drivers.links.open_autopilot`, sensors and telemetry on Zenoh."""
     async with contextlib.AsyncExitStack() as stack:
+        described = type(autopilot).__name__
         if autopilot is None:
             from drivers.links import open_autopilot
 
             autopilot = open_autopilot(config)
+            described = f"{config.autopilot.backend} on {config.autopilot.connection}"
         if sensors is None or telemetry is None:
             from drivers.zenoh_io import ZenohIO
 
@@ -409,8 +438,7 @@ async def run_service(config: OnboardConfig, *, clock: Clock = SystemClock(), au
             sensors, telemetry = sensors or io, telemetry or io
         link = await stack.enter_async_context(autopilot)
         service = Service(config, clock, link, sensors, telemetry, notifier or Notifier(), pipeline)
-        log.info("started: uav %s, %s Hz, autopilot %s via %s", config.service.uav, config.planner.rate_hz,
-                 config.autopilot.connection, config.autopilot.backend)
+        log.info("started: uav %s, %g Hz, autopilot %s", config.service.uav, config.planner.rate_hz, described)
         return await service.run()
 
 
@@ -438,4 +466,8 @@ def configure_logging(level: int = logging.INFO) -> None:
 def run(config: OnboardConfig) -> int:
     """Entry point of `pacnav-onboard --config FILE`."""
     configure_logging()
-    return asyncio.run(run_service(config))
+    try:
+        return asyncio.run(run_service(config))
+    except Exception as exc:  # opening or closing a backend failed: say so in one line, let systemd retry
+        log.error("fatal: %s: %s", type(exc).__name__, exc, exc_info=True)
+        return 1

@@ -117,12 +117,17 @@ class ServiceSettings:
     telemetry_rate_hz: float = param(5.0, "telemetry publishing rate, Hz", gt=0)
     auto_takeoff: bool = param(False, "arm, take off and start navigating as soon as the link is ready")
     shutdown_action: Literal["hold", "land"] = param("hold", "what to command on SIGTERM")
-    shutdown_timeout_s: float = param(1.5, "on SIGTERM, wait this long for the hold/land to be acknowledged, s", gt=0, le=10)
-    action_timeout_s: float = param(5.0, "an arm, take-off, offboard, hold or land request not acknowledged by then has failed, s", gt=0)
-    takeoff_timeout_s: float = param(30.0, "take-off height not reached by then: stream from where it is (or retry on the ground), s", gt=0)
+    shutdown_timeout_s: float = param(
+        1.5, "on SIGTERM, wait this long for the hold/land to be acknowledged, s", gt=0, le=10)
+    action_timeout_s: float = param(
+        5.0, "an arm, take-off, offboard, hold or land request not acknowledged by then has failed, s", gt=0)
+    takeoff_timeout_s: float = param(
+        30.0, "take-off height not reached by then: stream from where it is (or retry on the ground), s", gt=0)
     retry_delay_s: float = param(3.0, "wait before retrying a refused arm, take-off or offboard request, s", gt=0)
-    detection_queue_frames: int = param(16, "detection frames buffered between ticks; beyond this the oldest are dropped and counted", ge=1, le=1024)
-    log_interval_s: float = param(5.0, "a repeating log line (rejects, drops, failsafes) is printed at most once per this, s", gt=0)
+    detection_queue_frames: int = param(
+        16, "detection frames buffered between ticks; beyond this the oldest are dropped and counted", ge=1, le=1024)
+    log_interval_s: float = param(
+        5.0, "a repeating log line (rejects, drops, failsafes) is printed at most once per this, s", gt=0)
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ the pipeline's command, requests, outcomes of the actions it ran, a shutdown fla
 do: the setpoint to stream (or none), actions to start, whether to send the heartbeat, health flags and
 log events. No I/O and no clock: everything is in the arguments, so every failsafe is a unit test.
 
-    CONNECTING ─link+fresh state─▶ READY ─start─▶ ARMING ─armed─▶ TAKING_OFF ─at height─▶ PRESTREAM
+    CONNECTING ─link+fresh state─▶ READY ─start─▶ ARMING ─armed─▶ TAKING_OFF ─height─▶ PRESTREAM
     PRESTREAM ─streamed ≥ prestream_s → ask offboard; autopilot reports offboard─▶ NAVIGATING
     commanding phases ─heartbeat lost─▶ LINK_LOST ─link+fresh state─▶ NAVIGATING | PRESTREAM | READY
     commanding phases ─someone else changed the mode─▶ READY (external: no more commands until START)
@@ -290,7 +290,8 @@ def _apply_rules(t: _Tick) -> tuple[SupervisorState, list[Action], list[str]]:
             nxt = replace(nxt, auto_start_used=True, start_wanted=False, external=False)
         if rule.retry:
             # back to READY after a failure means: start again once the delay is over
-            nxt = replace(nxt, retry_at_s=now + t.c.retry_delay_s, start_wanted=nxt.start_wanted or rule.to is Phase.READY)
+            nxt = replace(nxt, retry_at_s=now + t.c.retry_delay_s,
+                          start_wanted=nxt.start_wanted or rule.to is Phase.READY)
         if rule.gives_up:
             nxt = replace(nxt, external=True, start_wanted=False)
         return nxt, [rule.action] if rule.action else [], [rule.event] if rule.event else []

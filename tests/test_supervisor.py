@@ -1,0 +1,299 @@
+"""The lifecycle and failsafe state machine, driven tick by tick with hand-made inputs."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from pacnav_onboard.messages import VelocityCommand
+from pacnav_onboard.supervisor import (
+    Action,
+    Inputs,
+    Outcome,
+    Phase,
+    Request,
+    SupervisorConfig,
+    SupervisorState,
+    on_fault,
+    step,
+)
+
+CONFIG = SupervisorConfig(auto_start=True, state_timeout_s=0.5, scan_timeout_s=0.5, takeoff_altitude_m=2.0,
+                          takeoff_timeout_s=30.0, prestream_s=1.2, retry_delay_s=3.0, shutdown_timeout_s=1.5,
+                          shutdown_action=Action.HOLD)
+DT = 0.05
+GO = VelocityCommand(np.array([1.0, 0.0, 0.0]), 0.3)
+
+
+def observe(now_s, **kw) -> Inputs:
+    """A linked, fresh, on-the-ground vehicle unless overridden."""
+    base = dict(now_s=now_s, link_up=True, armed=False, in_air=False, offboard=False, holding=False,
+                mode="manual", external_mode_change=False, altitude_m=0.0, yaw_rad=0.3, state_age_s=0.02,
+                scan_age_s=0.05, command=GO)
+    base.update(kw)
+    return Inputs(**base)
+
+
+class Drive:
+    """Steps the supervisor on a 20 Hz grid over a mutable picture of the vehicle."""
+
+    def __init__(self, config=CONFIG, **vehicle):
+        self.config, self.state, self.t = config, SupervisorState(), 0.0
+        self.vehicle = dict(vehicle)
+        self.outputs = []
+
+    def tick(self, **once):
+        self.t += DT
+        self.state, out = step(self.state, observe(self.t, **{**self.vehicle, **once}), self.config)
+        self.outputs.append(out)
+        return out
+
+    def run(self, seconds, **once):
+        return [self.tick(**once) for _ in range(round(seconds / DT))]
+
+    @property
+    def phase(self):
+        return self.state.phase
+
+
+def fly_to_navigating(drive: Drive) -> None:
+    """Arm, take off, pre-stream and enter offboard, answering each action like an autopilot would."""
+    assert drive.tick().health.phase is Phase.READY
+    out = drive.tick()
+    assert out.actions == (Action.ARM,) and drive.phase is Phase.ARMING
+    drive.vehicle.update(armed=True)
+    out = drive.tick(outcomes=(Outcome(Action.ARM, True),))
+    assert out.actions == (Action.TAKEOFF,) and drive.phase is Phase.TAKING_OFF
+    drive.vehicle.update(in_air=True, altitude_m=1.9, mode="hold", holding=True)
+    out = drive.tick(outcomes=(Outcome(Action.TAKEOFF, True),))
+    assert drive.phase is Phase.PRESTREAM
+    outs = drive.run(1.3)
+    assert all(o.command is not None and not o.command.velocity_enu_m_s.any() for o in outs)
+    asked = [o for o in outs if Action.START_OFFBOARD in o.actions]
+    assert len(asked) == 1
+    drive.vehicle.update(mode="offboard", offboard=True, holding=False)
+    drive.tick(outcomes=(Outcome(Action.START_OFFBOARD, True),))
+    assert drive.phase is Phase.NAVIGATING
+
+
+def is_zero(command) -> bool:
+    return command is not None and not np.any(command.velocity_enu_m_s)
+
+
+def test_connects_only_with_link_and_fresh_state():
+    d = Drive(CONFIG)
+    assert d.tick(link_up=False).health.phase is Phase.CONNECTING
+    assert d.tick(state_age_s=math.inf).health.phase is Phase.CONNECTING
+    assert d.tick().health.phase is Phase.READY
+
+
+def test_full_lifecycle_to_navigation_streams_the_pipeline_command():
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    out = d.tick()
+    assert out.command is GO and out.health.failsafe is None and out.health.streaming
+
+
+def test_without_auto_start_waits_for_an_operator_start():
+    d = Drive(replace(CONFIG, auto_start=False))
+    outs = d.run(5.0)
+    assert d.phase is Phase.READY and not any(o.actions for o in outs)
+    d.tick(requests=(Request.START,))
+    assert d.tick().actions == (Action.ARM,)
+
+
+def test_a_restart_in_the_air_skips_arming_and_take_off():
+    d = Drive(CONFIG, armed=True, in_air=True, altitude_m=2.0, holding=True, mode="hold")
+    d.run(0.1)
+    assert d.phase is Phase.PRESTREAM
+
+
+def test_stale_scan_or_state_or_missing_command_streams_zero_velocity_within_one_tick():
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    for stale, reason in ((dict(scan_age_s=0.6), "scan_stale"), (dict(state_age_s=0.6), "state_stale"),
+                          (dict(command=None), "no_command")):
+        out = d.tick(**stale)
+        assert is_zero(out.command) and out.command.yaw_rad == 0.3 and out.health.failsafe == reason
+        assert d.phase is Phase.NAVIGATING
+        assert d.tick().command is GO
+
+
+def test_link_loss_stops_the_stream_until_link_and_a_fresh_state_are_back():
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    d.vehicle.update(link_up=False, state_age_s=math.inf)
+    assert all(o.command is None for o in d.run(2.0))
+    assert d.phase is Phase.LINK_LOST
+    d.vehicle.update(link_up=True)           # heartbeat back, no new local position yet
+    assert all(o.command is None for o in d.run(1.0))
+    d.vehicle.update(state_age_s=0.01)       # PX4 fell back to hold meanwhile
+    d.vehicle.update(offboard=False, holding=True, mode="hold")
+    out = d.tick()
+    assert d.phase is Phase.PRESTREAM and is_zero(out.command)
+
+
+def test_link_back_still_offboard_resumes_navigation():
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    d.tick(link_up=False)
+    out = d.tick()
+    assert d.phase is Phase.NAVIGATING and out.command is GO
+
+
+def test_link_back_in_a_foreign_mode_is_not_fought():
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    d.tick(link_up=False)
+    d.vehicle.update(offboard=False, mode="rtl")
+    outs = d.run(5.0)
+    assert d.phase is Phase.READY and d.state.external and all(o.command is None and not o.actions for o in outs)
+
+
+def test_external_mode_change_stops_commanding_until_start():
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    d.vehicle.update(offboard=False, mode="manual", external_mode_change=True)
+    out = d.tick()
+    assert d.phase is Phase.READY and out.command is None and out.health.external_control
+    assert all(o.command is None and not o.actions for o in d.run(10.0))  # auto start is not re-used
+    d.tick(requests=(Request.START,))
+    d.vehicle.update(mode="hold", holding=True)
+    outs = d.run(1.5)
+    assert d.phase is Phase.PRESTREAM  # the latched flag is not a new take-over
+    assert any(Action.START_OFFBOARD in o.actions for o in outs)
+
+
+def test_external_change_during_take_off_is_respected():
+    d = Drive(CONFIG)
+    d.tick()
+    d.tick()
+    d.vehicle.update(armed=True)
+    d.tick(outcomes=(Outcome(Action.ARM, True),))
+    assert d.phase is Phase.TAKING_OFF
+    d.tick(external_mode_change=True, mode="land")
+    assert d.phase is Phase.READY
+
+
+def test_sigterm_while_navigating_streams_zero_holds_and_exits():
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    out = d.tick(shutdown=True)
+    assert d.phase is Phase.STOPPING and is_zero(out.command) and out.actions == (Action.HOLD,)
+    out = d.tick(shutdown=True)
+    assert is_zero(out.command) and out.exit_code is None
+    out = d.tick(shutdown=True, outcomes=(Outcome(Action.HOLD, True),))
+    assert d.phase is Phase.DONE and out.exit_code == 0 and out.command is None
+
+
+def test_sigterm_hold_that_never_answers_exits_at_the_deadline():
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    outs = d.run(2.0, shutdown=True)
+    done = [k for k, o in enumerate(outs) if o.exit_code == 0]
+    assert done and 1.5 <= done[0] * DT <= 1.5 + 2 * DT
+
+
+def test_sigterm_lands_when_configured_and_exits_at_once_when_not_commanding():
+    d = Drive(replace(CONFIG, shutdown_action=Action.LAND))
+    fly_to_navigating(d)
+    assert d.tick(shutdown=True).actions == (Action.LAND,)
+    idle = Drive(replace(CONFIG, auto_start=False))
+    idle.tick()
+    out = idle.tick(shutdown=True)
+    assert out.exit_code == 0 and out.command is None and not out.actions
+
+
+def test_refused_arming_is_retried_after_the_delay():
+    d = Drive(CONFIG)
+    d.tick()
+    assert d.tick().actions == (Action.ARM,)
+    d.tick(outcomes=(Outcome(Action.ARM, False, "pre-arm check"),))
+    assert d.phase is Phase.READY
+    arms = [k for k, o in enumerate(d.run(4.0)) if Action.ARM in o.actions]
+    assert len(arms) == 1 and arms[0] * DT >= 3.0 - 2 * DT
+
+
+def test_late_outcomes_of_abandoned_actions_are_ignored():
+    d = Drive(CONFIG)
+    d.tick()
+    d.tick()                                        # ARM pending
+    d.tick(link_up=False)                           # abandoned
+    d.tick()
+    d.tick(outcomes=(Outcome(Action.ARM, True),))   # arrives late
+    assert d.phase is not Phase.TAKING_OFF
+
+
+def test_refused_offboard_is_retried_and_the_stream_continues():
+    d = Drive(CONFIG, armed=True, in_air=True, altitude_m=2.0, holding=True, mode="hold")
+    outs = d.run(1.4)
+    assert sum(Action.START_OFFBOARD in o.actions for o in outs) == 1
+    out = d.tick(outcomes=(Outcome(Action.START_OFFBOARD, False, "denied"),))
+    assert is_zero(out.command) and d.phase is Phase.PRESTREAM
+    outs = d.run(3.1)
+    assert sum(Action.START_OFFBOARD in o.actions for o in outs) == 1 and all(is_zero(o.command) for o in outs)
+
+
+def test_take_off_that_never_reaches_the_height_streams_from_where_it_is():
+    d = Drive(replace(CONFIG, takeoff_timeout_s=2.0))
+    d.tick()
+    d.tick()
+    d.vehicle.update(armed=True)
+    d.tick(outcomes=(Outcome(Action.ARM, True),))
+    d.vehicle.update(in_air=True, altitude_m=1.0)
+    d.run(2.1)
+    assert d.phase is Phase.PRESTREAM
+
+
+def test_operator_hold_hands_the_vehicle_back():
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    out = d.tick(requests=(Request.HOLD,))
+    assert out.actions == (Action.HOLD,) and out.command is None and d.phase is Phase.READY
+
+
+def test_heartbeat_at_one_hertz_also_while_the_link_is_down():
+    d = Drive(CONFIG)
+    outs = d.run(3.0) + d.run(3.0, link_up=False)
+    beats = [k for k, o in enumerate(outs) if o.heartbeat]
+    assert len(beats) == 6 and np.allclose(np.diff(beats), 20)
+
+
+def test_fault_failsafe_zeroes_and_holds_only_when_commanding():
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    out = on_fault(d.state, observe(d.t, in_air=True), CONFIG)
+    assert is_zero(out.command) and out.actions == (Action.HOLD,) and out.exit_code == 1
+    idle = Drive(replace(CONFIG, auto_start=False))
+    idle.tick()
+    out = on_fault(idle.state, observe(idle.t), CONFIG)
+    assert out.command is None and not out.actions and out.exit_code == 1
+
+
+observation = st.fixed_dictionaries(dict(
+    link_up=st.booleans(), armed=st.booleans(), in_air=st.booleans(), offboard=st.booleans(),
+    holding=st.booleans(), external_mode_change=st.booleans(),
+    state_age_s=st.sampled_from([0.01, 0.4, 0.6, math.inf]), scan_age_s=st.sampled_from([0.01, 0.6, math.inf]),
+    command=st.sampled_from([GO, None]),
+    requests=st.lists(st.sampled_from(list(Request)), max_size=1).map(tuple),
+    outcomes=st.lists(st.builds(Outcome, st.sampled_from(list(Action)), st.booleans()), max_size=1).map(tuple),
+    shutdown=st.booleans()))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(observation, min_size=1, max_size=120))
+def test_never_streams_motion_unless_navigating_with_fresh_inputs_and_never_without_link(sequence):
+    state, t = SupervisorState(), 0.0
+    for kw in sequence:
+        t += DT
+        state, out = step(state, observe(t, **kw), CONFIG)
+        if out.command is not None:
+            assert kw["link_up"]
+            if np.any(out.command.velocity_enu_m_s):
+                assert state.phase is Phase.NAVIGATING
+                assert kw["state_age_s"] <= 0.5 and kw["scan_age_s"] <= 0.5 and kw["offboard"]
+        if state.phase is Phase.DONE:
+            assert out.exit_code == 0
+            break
