@@ -48,7 +48,7 @@ echo "== virtual environment $VENV"
 "$VENV/bin/python" -m pip install --quiet --upgrade $PIP_ARGS "$SRC"
 # ProtectSystem=strict makes the venv read-only at run time: compile now, not on every start
 "$VENV/bin/python" -m compileall -q "$VENV/lib" >/dev/null || true
-install -D -m 0644 "$SRC/docs/deploy.md" "$PREFIX/share/doc/deploy.md"
+install -D -m 0644 "$SRC/README.md" "$PREFIX/share/doc/README.md"
 
 echo "== drone configs in $CONF_DIR"
 install -d -m 0755 "$CONF_DIR"

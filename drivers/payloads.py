@@ -1,4 +1,4 @@
-"""Versioned wire schema of everything the service exchanges on Zenoh (documented in docs/zenoh.md).
+"""Versioned wire schema of everything the service exchanges on Zenoh (documented in README, "Zenoh").
 
 Every payload starts with a 4-byte header: the magic `b"PN"`, the schema version (u8) and the payload
 kind (u8). Sensor inputs follow as little-endian binary (they are high-rate and carry inf/NaN ranges,

@@ -1,4 +1,4 @@
-"""Zenoh backend of the sensor and telemetry ports (DESIGN.md §7, docs/zenoh.md).
+"""Zenoh backend of the sensor and telemetry ports (DESIGN.md §7, README, "Zenoh").
 
 One session per process: peer mode by default, multicast scouting off (a drone's data stays on the
 endpoints it is told about), explicit listen/connect endpoints from the config. `router` mode lets a
