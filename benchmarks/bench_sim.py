@@ -1,0 +1,79 @@
+"""Real-time factor of the in-process simulator on the `forest` scenario against the swarm size, on one core.
+
+Each episode is a whole `run_episode` call (world generation, every drone's pipeline, sensors, dynamics and
+the metrics afterwards) timed from outside; the 10-drone episodes run to their end (arrival or timeout),
+larger swarms are cut at `--max-sim-s` of simulated time. Also reports the share of the wall time spent
+inside the drones' pipelines, the rest being the simulator (sensors, dynamics, bookkeeping).
+
+    .venv/bin/python benchmarks/bench_sim.py [--episodes K] [--counts 10 30 100] [--max-sim-s S]
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")      # one core, whatever BLAS is installed
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from sim_bridge import runner  # noqa: E402
+from sim_bridge.scenario import load_scenario  # noqa: E402
+
+FOREST = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "forest.toml"
+
+
+class TimedPipeline(runner.Pipeline):
+    """The real pipeline, with the wall time spent in `step` accumulated on the class."""
+
+    spent_s = 0.0
+
+    def step(self, *args, **kwargs):
+        started = time.perf_counter()
+        try:
+            return super().step(*args, **kwargs)
+        finally:
+            TimedPipeline.spent_s += time.perf_counter() - started
+
+
+def episode(scenario, seed: int) -> tuple[float, float, float, bool]:
+    """(simulated s, wall s, share of wall in pipelines, success) of one episode."""
+    TimedPipeline.spent_s = 0.0
+    started = time.perf_counter()
+    result = runner.run_episode(scenario, seed)
+    wall = time.perf_counter() - started
+    return result.sim_time_s, wall, TimedPipeline.spent_s / wall, result.outcome.success
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=5, help="episodes per swarm size (default 5)")
+    parser.add_argument("--counts", type=int, nargs="+", default=[10, 30, 100], help="swarm sizes")
+    parser.add_argument("--max-sim-s", type=float, default=20.0,
+                        help="simulated time after which episodes of more than 10 drones are cut (default 20)")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    runner.Pipeline = TimedPipeline
+    base = load_scenario(FOREST)
+
+    print(f"forest scenario, {args.episodes} episodes per size, seeds {args.seed}..{args.seed + args.episodes - 1}")
+    print("| drones | sim s / episode | wall s / episode | real-time factor (median) | min–max | in pipelines |")
+    print("|---:|---:|---:|---:|---:|---:|")
+    for count in args.counts:
+        timeout = base.run.timeout_s if count <= 10 else min(base.run.timeout_s, args.max_sim_s)
+        scenario = dataclasses.replace(base, swarm=dataclasses.replace(base.swarm, count=count),
+                                       run=dataclasses.replace(base.run, timeout_s=timeout))
+        rows = np.array([episode(scenario, args.seed + k)[:3] for k in range(args.episodes)])
+        sim, wall, share = rows.T
+        factor = sim / wall
+        print(f"| {count} | {np.median(sim):.1f} | {np.median(wall):.2f} | **{np.median(factor):.1f}×** | "
+              f"{factor.min():.1f}–{factor.max():.1f} | {np.median(share):.0%} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,83 @@
+"""The README's results grid: PACNav and the three baselines on `open`, `forest` and `dense`, with 1, 2 and
+4 informed drones out of 10, anonymous detections. Prints a Markdown table of success rate (95 % Wilson
+interval), median time to goal over the successful runs, collisions and the minimum separation; each
+cell's metrics JSON is kept in --out, and --reuse skips cells already there (a long grid can resume).
+
+    .venv/bin/python benchmarks/results_table.py [--runs R] [--workers W] [--seed S] [--out DIR] [--reuse]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+from sim_bridge.runner import run_batch
+from sim_bridge.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ("open", "forest", "dense")
+INFORMED = (1, 2, 4)
+CONTROLLERS = ("pacnav", "nearest", "boids", "couzin")
+
+
+def cell(scenario_name: str, informed: int, controller: str, args) -> dict:
+    path = args.out / f"{scenario_name}-{informed}informed-{controller}.json"
+    if args.reuse and path.exists():
+        metrics = json.loads(path.read_text())
+        if metrics["runs"] == args.runs and metrics["seed"] == args.seed:
+            return metrics
+    base = load_scenario(ROOT / "config" / "scenarios" / f"{scenario_name}.toml")
+    detections = dataclasses.replace(base.sensors.detections, ids=False)
+    scenario = dataclasses.replace(
+        base, swarm=dataclasses.replace(base.swarm, count=10, informed=informed),
+        sensors=dataclasses.replace(base.sensors, detections=detections))
+    started = time.perf_counter()
+    metrics = run_batch(scenario, args.runs, args.seed, controller, workers=args.workers, progress=False)
+    print(f"  {scenario_name:6s} {informed} informed {controller:8s} success {metrics['success_rate']:.0%} "
+          f"({time.perf_counter() - started:.0f} s)", file=sys.stderr, flush=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics
+
+
+def row(scenario_name: str, informed: int, metrics: dict) -> str:
+    lo, hi = metrics["success_ci95"]
+    ttg = metrics["time_to_goal_s"]
+    sep = metrics["min_separation_m"]
+    c = metrics["collisions"]
+    return (f"| {scenario_name} | {informed} | {metrics['controller']} | {metrics['success_rate']:.0%} "
+            f"[{lo:.0%}, {hi:.0%}] | {'–' if ttg is None else format(ttg['median'], '.0f') + ' s'} | "
+            f"{c['uav_uav']} / {c['uav_tree']} | {'–' if sep is None else format(sep, '.2f') + ' m'} |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=20, help="runs per cell (default 20)")
+    parser.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    parser.add_argument("--seed", type=int, default=1000, help="first seed of every cell (default 1000)")
+    parser.add_argument("--out", type=Path, default=ROOT / "out" / "results", help="per-cell metrics JSON")
+    parser.add_argument("--reuse", action="store_true", help="keep cells already computed with these runs/seed")
+    parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=SCENARIOS)
+    parser.add_argument("--informed", nargs="+", type=int, default=list(INFORMED))
+    parser.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
+    args = parser.parse_args()
+
+    lines = [f"{args.runs} runs per cell, seeds {args.seed}–{args.seed + args.runs - 1}, 10 drones, "
+             "anonymous detections",
+             "",
+             "| scenario | informed | controller | success [95 % CI] | median time to goal | "
+             "collisions UAV–UAV / UAV–tree | min separation |",
+             "|---|---:|---|---|---:|---:|---:|"]
+    for scenario_name in args.scenarios:
+        for informed in args.informed:
+            for controller in args.controllers:
+                lines.append(row(scenario_name, informed, cell(scenario_name, informed, controller, args)))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,123 @@
+"""`pacnav-sim`: the simulator's command line (DESIGN.md §7).
+
+    pacnav-sim run   --scenario FILE [--controller NAME] [--seed S] [--out DIR]
+    pacnav-sim batch --scenario FILE --runs R [--controller NAME] [--seed S] --json FILE [--workers W]
+    pacnav-sim sitl  --scenario FILE [--spawn] [--out DIR]
+
+`run` and `batch` fly the in-process simulator; `sitl` runs the full stack (MAVLink bridge plus, with
+--spawn, one onboard service per drone). `--config` gives the onboard config every drone starts from.
+Exit status: 0 done, 2 bad arguments or an invalid scenario/config file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from pacnav_onboard.settings import OnboardConfig, load_config
+from pacnav_onboard.settings_schema import SettingsError
+
+from .metrics import summarize
+from .runner import run_batch, run_episode
+from .scenario import CONTROLLERS, Scenario, load_scenario
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="pacnav-sim", description="PACNav forest simulator")
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    def common(sub: argparse.ArgumentParser) -> None:
+        sub.add_argument("--scenario", required=True, type=Path, help="scenario TOML file")
+        sub.add_argument("--controller", choices=CONTROLLERS, help="override the scenario's [controller] name")
+        sub.add_argument("--seed", type=int, help="seed (of the first run); default: the scenario's")
+        sub.add_argument("--config", type=Path, help="onboard config TOML the drones start from (default: built-in)")
+
+    run = commands.add_parser("run", help="one run: metrics.json and run.png in --out")
+    common(run)
+    run.add_argument("--out", type=Path, default=Path("out"), help="output directory (default: out)")
+
+    batch = commands.add_parser("batch", help="Monte Carlo: R runs with seeds S, S+1, ...; metrics JSON")
+    common(batch)
+    batch.add_argument("--runs", type=int, required=True, help="number of runs")
+    batch.add_argument("--json", type=Path, required=True, help="metrics JSON file to write")
+    batch.add_argument("--workers", type=int, default=1, help="worker processes (default 1; 0 = all cores)")
+    batch.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    sitl = commands.add_parser("sitl", help="full stack: MAVLink bridge (+ --spawn: one service per drone)")
+    sitl.add_argument("--scenario", required=True, type=Path, help="scenario TOML file")
+    sitl.add_argument("--spawn", action="store_true", help="also start one pacnav-onboard service per drone")
+    sitl.add_argument("--out", type=Path, default=Path("out"), help="output directory (default: out)")
+    return parser
+
+
+def _load(args) -> tuple[Scenario, OnboardConfig]:
+    scenario = load_scenario(args.scenario)
+    config = load_config(args.config) if args.config else OnboardConfig()
+    return scenario, config
+
+
+def _write_json(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
+
+
+def _headline(metrics: dict) -> str:
+    ci = metrics["success_ci95"]
+    ttg = metrics["time_to_goal_s"]
+    return (f"{metrics['scenario']} / {metrics['controller']}: success {metrics['success_rate']:.0%} "
+            f"[{ci[0]:.0%}, {ci[1]:.0%}] of {metrics['runs']}, time to goal "
+            f"{'-' if ttg is None else format(ttg['median'], '.1f') + ' s'}, collisions "
+            f"{metrics['collisions']['uav_uav']} UAV-UAV / {metrics['collisions']['uav_tree']} UAV-tree, "
+            f"real-time factor {metrics['realtime_factor']:.1f}")
+
+
+def cmd_run(args) -> int:
+    from .plots import plot_run   # matplotlib only when a picture is drawn
+
+    scenario, config = _load(args)
+    started = time.perf_counter()
+    result = run_episode(scenario, args.seed, args.controller, config)
+    metrics = summarize([result.summary()], scenario.name, result.controller, result.seed,
+                        time.perf_counter() - started)
+    _write_json(args.out / "metrics.json", metrics)
+    png = plot_run(result, args.out / "run.png")
+    print(_headline(metrics))
+    print(f"wrote {args.out / 'metrics.json'} and {png}")
+    return 0
+
+
+def cmd_batch(args) -> int:
+    if args.runs < 1:
+        print("pacnav-sim batch: --runs must be >= 1", file=sys.stderr)
+        return 2
+    scenario, config = _load(args)
+    workers = args.workers if args.workers > 0 else (os.cpu_count() or 1)
+    seed = scenario.seed if args.seed is None else args.seed
+    metrics = run_batch(scenario, args.runs, seed, args.controller, config, workers, not args.quiet)
+    _write_json(args.json, metrics)
+    print(_headline(metrics))
+    print(f"wrote {args.json}")
+    return 0
+
+
+def cmd_sitl(args) -> int:
+    from .sitl import run_sitl   # the full-stack bridge; imported only when asked for
+
+    return int(run_sitl(args.scenario, args.spawn, args.out) or 0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return {"run": cmd_run, "batch": cmd_batch, "sitl": cmd_sitl}[args.command](args)
+    except SettingsError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,210 @@
+"""What a run and a batch of runs measured (DESIGN.md §7): collisions, arrival, separation, clearance,
+target switches and speed, computed from recorded trajectories by pure functions, and the metrics JSON
+whose keys `METRICS_KEYS` and `PER_RUN_KEYS` fix.
+
+Distances: `min_separation_m` is centre to centre between drones (bodies touch at 2·body radius);
+`min_tree_clearance_m` is from a drone's centre to the nearest trunk surface (touch at 1·body radius).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from statistics import NormalDist
+from typing import Sequence
+
+import numpy as np
+
+from .world import Forest
+
+METRICS_KEYS = (
+    "scenario", "controller", "runs", "seed", "success_rate", "success_ci95", "time_to_goal_s", "collisions",
+    "runs_with_collision", "min_separation_m", "min_tree_clearance_m", "target_switches_per_uav_min",
+    "sim_time_s", "wall_time_s", "realtime_factor", "per_run",
+)
+PER_RUN_KEYS = ("seed", "success", "time_to_goal_s", "collisions", "min_separation_m", "min_tree_clearance_m")
+
+_PAIR_CHUNK_ELEMENTS = 2_000_000   # bounds the memory of the vectorised all-pairs distances
+
+
+@dataclass(frozen=True)
+class CollisionEvent:
+    """The onset of an overlap: `kind` "uav_uav" (a, b drones) or "uav_tree" (a drone, b = -1: drone a
+    touched some trunk; contact with several trunks at once is one event)."""
+
+    t_s: float
+    kind: str
+    a: int
+    b: int
+    position_m: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """The measured result of one run."""
+
+    success: bool
+    time_to_goal_s: float | None
+    collisions: tuple[CollisionEvent, ...]
+    min_separation_m: float
+    min_tree_clearance_m: float
+
+    @property
+    def uav_uav(self) -> int:
+        return sum(e.kind == "uav_uav" for e in self.collisions)
+
+    @property
+    def uav_tree(self) -> int:
+        return sum(e.kind == "uav_tree" for e in self.collisions)
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """One run as the batch report sees it (no trajectories: cheap to send between processes)."""
+
+    seed: int
+    outcome: RunOutcome
+    drones: int
+    target_switches: int
+    sim_time_s: float
+    wall_time_s: float
+
+    def as_json(self) -> dict:
+        o = self.outcome
+        return {"seed": self.seed, "success": o.success, "time_to_goal_s": o.time_to_goal_s,
+                "collisions": {"uav_uav": o.uav_uav, "uav_tree": o.uav_tree},
+                "min_separation_m": _finite_or_none(o.min_separation_m),
+                "min_tree_clearance_m": _finite_or_none(o.min_tree_clearance_m),
+                "target_switches": self.target_switches, "sim_time_s": self.sim_time_s,
+                "wall_time_s": self.wall_time_s}
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion:
+    (p̂ + z²/2n ± z √(p̂(1−p̂)/n + z²/4n²)) / (1 + z²/n); (0, 1) without trials."""
+    if trials == 0:
+        return (0.0, 1.0)
+    z = NormalDist().inv_cdf(0.5 + confidence / 2)
+    p = successes / trials
+    denominator = 1 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / denominator
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denominator
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def rising_edges(active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(tick, column) of every False→True transition of a (T, K) boolean array; active at tick 0 counts."""
+    previous = np.vstack([np.zeros((1, active.shape[1]), dtype=bool), active[:-1]])
+    return np.nonzero(active & ~previous)
+
+
+def pair_distances(positions_m: np.ndarray, start: int = 0, stop: int | None = None) -> np.ndarray:
+    """Centre distances (T', N(N−1)/2) between all drone pairs (i < j, row-major) for ticks start:stop."""
+    n = positions_m.shape[1]
+    i, j = np.triu_indices(n, k=1)
+    chunk = positions_m[start:stop]
+    return np.linalg.norm(chunk[:, i] - chunk[:, j], axis=2)
+
+
+def separation_series(positions_m: np.ndarray) -> np.ndarray:
+    """Minimum centre distance between any two drones at each tick (inf for one drone)."""
+    t, n = positions_m.shape[:2]
+    if n < 2:
+        return np.full(t, np.inf)
+    step = max(1, _PAIR_CHUNK_ELEMENTS // (n * (n - 1) // 2))
+    return np.concatenate([pair_distances(positions_m, k, k + step).min(axis=1) for k in range(0, t, step)])
+
+
+def uav_collisions(times_s: np.ndarray, positions_m: np.ndarray, body_radius_m: float) -> list[CollisionEvent]:
+    """Onsets of body overlap (centre distance < 2·body radius) for every drone pair."""
+    t, n = positions_m.shape[:2]
+    if n < 2:
+        return []
+    i, j = np.triu_indices(n, k=1)
+    step = max(1, _PAIR_CHUNK_ELEMENTS // len(i))
+    overlap = np.vstack([pair_distances(positions_m, k, k + step) < 2 * body_radius_m for k in range(0, t, step)])
+    ticks, pairs = rising_edges(overlap)
+    return [CollisionEvent(float(times_s[k]), "uav_uav", int(i[p]), int(j[p]),
+                           tuple(map(float, 0.5 * (positions_m[k, i[p]] + positions_m[k, j[p]]))))
+            for k, p in zip(ticks, pairs)]
+
+
+def tree_clearance_series(forest: Forest, positions_m: np.ndarray) -> np.ndarray:
+    """(T, N) distance from each drone's centre to the nearest trunk surface."""
+    t, n = positions_m.shape[:2]
+    return forest.clearance_m(positions_m.reshape(-1, 2)).reshape(t, n)
+
+
+def tree_collisions(times_s: np.ndarray, positions_m: np.ndarray, clearance_m: np.ndarray,
+                    body_radius_m: float) -> list[CollisionEvent]:
+    """Onsets of a drone's body overlapping a trunk (clearance < body radius)."""
+    ticks, drones = rising_edges(clearance_m < body_radius_m)
+    return [CollisionEvent(float(times_s[k]), "uav_tree", int(d), -1, tuple(map(float, positions_m[k, d])))
+            for k, d in zip(ticks, drones)]
+
+
+def arrival_time(times_s: np.ndarray, positions_m: np.ndarray, goal_m, radius_m: float) -> float | None:
+    """First time at which every drone is within `radius_m` of the goal, or None."""
+    inside = np.all(np.linalg.norm(positions_m - np.asarray(goal_m, dtype=float), axis=2) <= radius_m, axis=1)
+    hits = np.flatnonzero(inside)
+    return float(times_s[hits[0]]) if len(hits) else None
+
+
+def analyse_run(times_s: np.ndarray, positions_m: np.ndarray, forest: Forest, goal_m, arrival_radius_m: float,
+                body_radius_m: float, timeout_s: float) -> RunOutcome:
+    """Everything a run measured, from its trajectory: positions (T, N, 2) in the world frame at
+    `times_s` (T,). Success: all drones within the arrival radius no later than the timeout, and no
+    collision of any kind during the run."""
+    times_s = np.asarray(times_s, dtype=float)
+    positions_m = np.asarray(positions_m, dtype=float)[..., :2]
+    clearance = tree_clearance_series(forest, positions_m)
+    events = sorted(uav_collisions(times_s, positions_m, body_radius_m)
+                    + tree_collisions(times_s, positions_m, clearance, body_radius_m), key=lambda e: e.t_s)
+    arrived = arrival_time(times_s, positions_m, goal_m, arrival_radius_m)
+    if arrived is not None and arrived > timeout_s + 1e-9:
+        arrived = None
+    return RunOutcome(success=arrived is not None and not events, time_to_goal_s=arrived,
+                      collisions=tuple(events), min_separation_m=float(separation_series(positions_m).min()),
+                      min_tree_clearance_m=float(clearance.min()) if clearance.size else math.inf)
+
+
+def summarize(runs: Sequence[RunSummary], scenario: str, controller: str, seed: int, wall_time_s: float) -> dict:
+    """The metrics JSON of a batch (DESIGN.md §7).
+
+    Times to goal are over successful runs only (null when none succeeded). Target switches are per
+    drone per minute of flight. `wall_time_s` is the elapsed time of the whole batch, so with several
+    workers `realtime_factor` (= sim_time_s / wall_time_s) is the batch's throughput;
+    `realtime_factor_per_core` divides by the summed per-run wall times instead."""
+    successes = [r for r in runs if r.outcome.success]
+    times = np.array([r.outcome.time_to_goal_s for r in successes], dtype=float)
+    sim_time = float(sum(r.sim_time_s for r in runs))
+    uav_minutes = sum(r.drones * r.sim_time_s for r in runs) / 60.0
+    core_time = sum(r.wall_time_s for r in runs)
+    separations = [r.outcome.min_separation_m for r in runs]
+    clearances = [r.outcome.min_tree_clearance_m for r in runs]
+    metrics = {
+        "scenario": scenario,
+        "controller": controller,
+        "runs": len(runs),
+        "seed": seed,
+        "success_rate": len(successes) / len(runs) if runs else 0.0,
+        "success_ci95": list(wilson_interval(len(successes), len(runs))),
+        "time_to_goal_s": ({"median": float(np.median(times)), "p90": float(np.percentile(times, 90))}
+                           if len(times) else None),
+        "collisions": {"uav_uav": sum(r.outcome.uav_uav for r in runs),
+                       "uav_tree": sum(r.outcome.uav_tree for r in runs)},
+        "runs_with_collision": sum(bool(r.outcome.collisions) for r in runs),
+        "min_separation_m": _finite_or_none(min(separations, default=math.inf)),
+        "min_tree_clearance_m": _finite_or_none(min(clearances, default=math.inf)),
+        "target_switches_per_uav_min": sum(r.target_switches for r in runs) / uav_minutes if uav_minutes else 0.0,
+        "sim_time_s": sim_time,
+        "wall_time_s": float(wall_time_s),
+        "realtime_factor": sim_time / wall_time_s if wall_time_s > 0 else None,
+        "realtime_factor_per_core": sim_time / core_time if core_time > 0 else None,
+        "per_run": [r.as_json() for r in runs],
+    }
+    return metrics

@@ -1,0 +1,104 @@
+"""Pictures of one run (matplotlib, Agg backend: no display needed).
+
+Left: the forest, every drone's trajectory (informed drones drawn thicker, with a star at the start),
+the goal and its arrival circle, collision marks. Right: each drone's distance to the goal and the
+swarm's minimum separation over time, with the body-contact line and the collision times.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.collections import PatchCollection  # noqa: E402
+from matplotlib.patches import Circle, Rectangle  # noqa: E402
+
+from .metrics import separation_series  # noqa: E402
+from .runner import RunResult  # noqa: E402
+
+
+def _outcome_text(result: RunResult) -> str:
+    o = result.outcome
+    if o.success:
+        head = f"success in {o.time_to_goal_s:.1f} s"
+    elif o.time_to_goal_s is not None:
+        head = f"arrived in {o.time_to_goal_s:.1f} s but collided"
+    else:
+        head = f"no arrival within {result.sim_time_s:.0f} s"
+    return (f"{result.scenario} · {result.controller} · seed {result.seed}: {head} · "
+            f"collisions {o.uav_uav} UAV–UAV, {o.uav_tree} UAV–tree")
+
+
+def plot_run(result: RunResult, path: str | Path) -> Path:
+    """Write the two-panel PNG of `result` to `path` and return the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    world, forest = result.world, result.world.forest
+    positions, times = result.positions_world_m, result.times_s
+    n = positions.shape[1]
+    colours = plt.cm.turbo(np.linspace(0.05, 0.95, n))
+
+    fig = plt.figure(figsize=(15, 6.5), constrained_layout=True)
+    grid = fig.add_gridspec(2, 2, width_ratios=(2.2, 1))
+    ax = fig.add_subplot(grid[:, 0])
+    ax.add_collection(PatchCollection([Circle(c, r) for c, r in zip(forest.centers_m, forest.radii_m)],
+                                      facecolor="saddlebrown", edgecolor="none", alpha=0.8))
+    ax.add_patch(Circle(world.goal_m, result.arrival_radius_m, fill=False, linestyle="--", color="green",
+                        label=f"arrival radius {result.arrival_radius_m:.1f} m"))
+    ax.plot(*world.goal_m, marker="*", markersize=18, color="green", linestyle="none", label="goal")
+    for i in range(n):
+        informed = bool(world.informed[i])
+        ax.plot(positions[:, i, 0], positions[:, i, 1], color=colours[i], linewidth=2.4 if informed else 1.0)
+        ax.plot(*positions[0, i], marker="*" if informed else "o", markersize=11 if informed else 4,
+                color=colours[i], markeredgecolor="black", markeredgewidth=0.6, linestyle="none")
+        ax.plot(*positions[-1, i], marker="s", markersize=4, color=colours[i], linestyle="none")
+    ax.plot([], [], color="grey", linewidth=2.4, marker="*", markersize=10, label="informed drone (start ★)")
+    ax.plot([], [], color="grey", linewidth=1.0, marker="o", markersize=4, label="uninformed drone (start ●)")
+    for kind, label, marker, colour in (("uav_uav", "UAV–UAV", "x", "red"), ("uav_tree", "UAV–tree", "X", "magenta")):
+        events = [e for e in result.outcome.collisions if e.kind == kind]
+        if events:
+            ax.plot(*np.array([e.position_m for e in events]).T, marker=marker, markersize=12, color=colour,
+                    linestyle="none", markeredgewidth=2.5, label=f"collision {label} ({len(events)})")
+        for k, e in enumerate(events):   # several drones may hit the same trunk: stack the times
+            ax.annotate(f"{e.t_s:.1f} s", e.position_m, xytext=(8, 8 - 9 * k), textcoords="offset points",
+                        fontsize=7, color=colour)
+    low = np.minimum(0.0, positions.reshape(-1, 2).min(axis=0) - 1.0)     # the arena, or more if drones left it
+    high = np.maximum(forest.size_m, positions.reshape(-1, 2).max(axis=0) + 1.0)
+    ax.set_xlim(low[0], high[0])
+    ax.set_ylim(low[1], high[1])
+    if np.any(low < 0) or np.any(high > forest.size_m):
+        ax.add_patch(Rectangle((0, 0), *forest.size_m, fill=False, color="grey", linestyle=":", label="arena"))
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    ax.set_title(_outcome_text(result), fontsize=10)
+    ax.legend(loc="upper left", fontsize=8, framealpha=0.85)
+
+    distance = np.linalg.norm(positions - world.goal_m, axis=2)
+    ax_goal = fig.add_subplot(grid[0, 1])
+    for i in range(n):
+        ax_goal.plot(times, distance[:, i], color=colours[i], linewidth=2.0 if world.informed[i] else 0.8)
+    ax_goal.axhline(result.arrival_radius_m, color="green", linestyle="--", linewidth=1, label="arrival radius")
+    ax_goal.set_ylabel("distance to goal (m)")
+    ax_goal.legend(fontsize=8)
+    ax_goal.grid(alpha=0.3)
+
+    ax_sep = fig.add_subplot(grid[1, 1], sharex=ax_goal)
+    ax_sep.plot(times, separation_series(positions), color="black", linewidth=1, label="min separation")
+    ax_sep.axhline(2 * result.body_radius_m, color="red", linestyle="--", linewidth=1, label="bodies touch")
+    for e in result.outcome.collisions:
+        ax_sep.axvline(e.t_s, color="red" if e.kind == "uav_uav" else "magenta", alpha=0.5, linewidth=1)
+    ax_sep.set_xlabel("time (s)")
+    ax_sep.set_ylabel("min separation (m)")
+    ax_sep.set_ylim(bottom=0)
+    ax_sep.legend(fontsize=8)
+    ax_sep.grid(alpha=0.3)
+
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

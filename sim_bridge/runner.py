@@ -1,0 +1,187 @@
+"""The in-process simulator: one episode in lock-step, deterministic for a seed, faster than real time.
+
+Every drone runs the real onboard `Pipeline` on what its own sensors report: its own state in its own
+local frame (origin at its take-off point, plus odometry drift when configured), its detection frames and
+its scans. Informed drones get the goal in their own local frame. No ground truth reaches a pipeline.
+
+Per tick of `run.dt_s`: sensors that are due fire (each at its own rate), every pipeline steps once, the
+fleet's dynamics advance. The trajectory is recorded in a preallocated array; collisions, separation and
+clearance are measured afterwards from it (`metrics.analyse_run`). The episode ends when every drone is
+within the arrival radius of the goal, or at the timeout.
+
+Random streams are independent children of the run's seed (world, detections, LiDAR, odometry), so
+changing one sensor's settings does not reshuffle the others' noise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import multiprocessing
+import time
+from dataclasses import dataclass
+from functools import partial
+
+import numpy as np
+from tqdm import tqdm
+
+from pacnav_onboard.messages import DetectionFrame, OwnState, Scan
+from pacnav_onboard.pipeline import Pipeline
+from pacnav_onboard.settings import OnboardConfig
+
+from . import sensors
+from .baselines import make_navigator
+from .metrics import RunOutcome, RunSummary, analyse_run, summarize
+from .scenario import Scenario
+from .vehicles import FleetState, VehicleParams, step_fleet
+from .world import World, make_world
+
+
+@dataclass(frozen=True, eq=False)
+class RunResult:
+    """One episode: what was drawn, what happened, and the trajectory for plots."""
+
+    scenario: str
+    controller: str
+    seed: int
+    world: World
+    arrival_radius_m: float
+    body_radius_m: float
+    times_s: np.ndarray              # (T,)
+    positions_world_m: np.ndarray    # (T, N, 2)
+    target_switches: np.ndarray      # (N,) per drone
+    outcome: RunOutcome
+    wall_time_s: float               # the whole episode: world, pipelines, loop and analysis
+
+    @property
+    def sim_time_s(self) -> float:
+        return float(self.times_s[-1])
+
+    def summary(self) -> RunSummary:
+        return RunSummary(self.seed, self.outcome, len(self.world.informed), int(self.target_switches.sum()),
+                          self.sim_time_s, self.wall_time_s)
+
+
+def drone_config(base: OnboardConfig, scenario: Scenario, world: World, drone: int) -> OnboardConfig:
+    """Drone `drone`'s onboard config: `base` with the scenario's [planner] overrides, and the goal in its
+    own local frame (origin = its start point) only if it is informed."""
+    goal = None
+    if world.informed[drone]:
+        goal = tuple(float(v) for v in world.goal_m - world.start_positions_m[drone])
+    return dataclasses.replace(base, planner=scenario.planner_settings(base.planner),
+                               mission=dataclasses.replace(base.mission, goal_enu_m=goal))
+
+
+def vehicle_params(scenario: Scenario) -> VehicleParams:
+    d = scenario.dynamics
+    return VehicleParams(time_constant_s=d.time_constant_s, max_accel_m_s2=d.max_accel_m_s2,
+                         max_yaw_rate_rad_s=d.max_yaw_rate_rad_s, body_radius_m=scenario.swarm.body_radius_m,
+                         drift_std_m_per_sqrt_s=d.drift_std_m_per_sqrt_s)
+
+
+class _SensorClock:
+    """Fires at `rate_hz` on the tick grid (first at t = 0), without accumulating rounding drift."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period_s = 1.0 / rate_hz
+        self.count = 0
+
+    def due(self, t_s: float) -> bool:
+        if t_s + 1e-9 >= self.count * self.period_s:
+            self.count = math.floor((t_s + 1e-9) / self.period_s) + 1
+            return True
+        return False
+
+
+def run_episode(scenario: Scenario, seed: int | None = None, controller: str | None = None,
+                config: OnboardConfig | None = None) -> RunResult:
+    """Fly one episode. `seed` defaults to the scenario's, `controller` to its [controller] name, `config`
+    (the onboard config every drone starts from) to the onboard defaults."""
+    started = time.perf_counter()
+    seed = scenario.seed if seed is None else seed
+    controller = scenario.controller.name if controller is None else controller
+    base = OnboardConfig() if config is None else config
+    world_rng, detect_rng, lidar_rng, odometry_rng = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
+    world = make_world(scenario, world_rng)
+    n = scenario.swarm.count
+    planner = scenario.planner_settings(base.planner)
+    pipelines = [Pipeline(drone_config(base, scenario, world, i), make_navigator(controller, planner))
+                 for i in range(n)]
+
+    ground = np.column_stack([world.start_positions_m, np.zeros(n)])
+    fleet = FleetState(ground + [0.0, 0.0, scenario.run.start_altitude_m], np.zeros((n, 3)),
+                       np.full(n, world.start_yaw_rad), ground, np.zeros((n, 3)))
+    params = vehicle_params(scenario)
+    dt = scenario.run.dt_s
+    ticks = int(math.ceil(scenario.run.timeout_s / dt - 1e-9))
+    times = np.arange(ticks + 1) * dt
+    trajectory = np.empty((ticks + 1, n, 2))
+    trajectory[0] = fleet.positions_world_m[:, :2]
+    switches = np.zeros(n, dtype=np.int64)
+    commands, yaw_commands = np.zeros((n, 3)), np.zeros(n)
+    detection_clock = _SensorClock(scenario.sensors.detections.rate_hz)
+    lidar_clock = _SensorClock(scenario.sensors.lidar.rate_hz)
+    no_frames: list[DetectionFrame] = []
+    frames: list[list[DetectionFrame]] = [no_frames] * n
+    scans: list[Scan | None] = [None] * n
+    goal, radius = world.goal_m, scenario.arrival_radius_m
+
+    last = ticks
+    for k in range(ticks):
+        t = float(times[k])
+        positions, yaws = fleet.positions_world_m, fleet.yaws_rad
+        if detection_clock.due(t):
+            frames = [[f] for f in sensors.detect(world.forest, positions, yaws, scenario.sensors.detections,
+                                                  t, detect_rng)]
+        if lidar_clock.due(t):
+            # The pipeline keeps using a scan until a newer one arrives, as the service hands it over.
+            scans = sensors.scan(world.forest, positions, yaws, scenario.swarm.body_radius_m,
+                                 scenario.sensors.lidar, t, lidar_rng)
+        local = fleet.local_positions_enu_m()
+        for i, pipeline in enumerate(pipelines):
+            out = pipeline.step(OwnState(t, local[i], fleet.velocities_world_m_s[i], yaws[i]), frames[i], scans[i], t)
+            commands[i] = out.command.velocity_enu_m_s
+            yaw_commands[i] = out.command.yaw_rad
+            switches[i] += out.diagnostics.target_switched
+        frames = [no_frames] * n
+        fleet = step_fleet(fleet, commands, yaw_commands, dt, params, odometry_rng)
+        trajectory[k + 1] = fleet.positions_world_m[:, :2]
+        if np.all(np.sum((trajectory[k + 1] - goal) ** 2, axis=1) <= radius * radius):
+            last = k + 1
+            break
+
+    times, trajectory = times[:last + 1], trajectory[:last + 1]
+    outcome = analyse_run(times, trajectory, world.forest, goal, radius, scenario.swarm.body_radius_m,
+                          scenario.run.timeout_s)
+    return RunResult(scenario.name, controller, seed, world, radius, scenario.swarm.body_radius_m, times,
+                     trajectory, switches, outcome, time.perf_counter() - started)
+
+
+def run_summary(seed: int, scenario: Scenario, controller: str | None = None,
+                config: OnboardConfig | None = None) -> RunSummary:
+    """One episode reduced to its summary (what a batch worker sends back)."""
+    return run_episode(scenario, seed, controller, config).summary()
+
+
+def run_batch(scenario: Scenario, runs: int, seed: int, controller: str | None = None,
+              config: OnboardConfig | None = None, workers: int = 1, progress: bool = True) -> dict:
+    """Monte Carlo: seeds seed … seed+runs−1 in `workers` processes (1 = in this process), with a
+    progress bar; returns the metrics JSON mapping (`metrics.summarize`), runs in seed order."""
+    controller = controller or scenario.controller.name
+    work = partial(run_summary, scenario=scenario, controller=controller, config=config or OnboardConfig())
+    seeds = range(seed, seed + runs)
+    started = time.perf_counter()
+    with tqdm(total=runs, desc=f"{scenario.name}/{controller}", unit="run", disable=not progress) as bar:
+        summaries = []
+        if workers <= 1:
+            for s in seeds:
+                summaries.append(work(s))
+                bar.update()
+        else:
+            # spawn, not fork: workers start clean of the parent's threads (tqdm's monitor, BLAS pools).
+            with multiprocessing.get_context("spawn").Pool(min(workers, runs)) as pool:
+                for summary in pool.imap(work, seeds):
+                    summaries.append(summary)
+                    bar.update()
+    return summarize(summaries, scenario.name, controller, seed, time.perf_counter() - started)

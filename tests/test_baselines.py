@@ -1,0 +1,111 @@
+"""Baseline navigators: the rule each one implements, the shared speed cap, the registry."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from pacnav_onboard.messages import Track
+from pacnav_onboard.navigator import NavigationContext
+from pacnav_onboard.path_history import PathHistories
+from pacnav_onboard.settings import PlannerSettings
+from sim_bridge.baselines import (
+    BoidsNavigator, CouzinNavigator, CouzinParams, NearestNavigator, make_navigator,
+)
+
+S = PlannerSettings()
+
+
+def track(i, xy, v=(0.0, 0.0)):
+    return Track(i, 0.0, np.array([*xy, 2.0]), np.array([*v, 0.0]), np.eye(3) * 0.01)
+
+
+def context(tracks, goal=None, position=(0.0, 0.0), velocity=(0.0, 0.0)):
+    return NavigationContext(
+        t_s=0.0, position_enu_m=np.array(position, float), velocity_enu_m_s=np.array(velocity, float),
+        previous_command_enu_m_s=np.zeros(2), tracks=tuple(tracks), histories=PathHistories(4.0, 0.5),
+        goal_enu_m=None if goal is None else np.array(goal, float), settings=S)
+
+
+def unit(v):
+    return np.asarray(v) / np.linalg.norm(v)
+
+
+def test_registry():
+    assert make_navigator("pacnav", S) is None
+    assert isinstance(make_navigator("nearest", S), NearestNavigator)
+    assert isinstance(make_navigator("boids", S), BoidsNavigator)
+    assert isinstance(make_navigator("couzin", S), CouzinNavigator)
+    with pytest.raises(ValueError, match="unknown controller 'ants'"):
+        make_navigator("ants", S)
+
+
+def test_nearest_follows_the_nearest_beyond_the_proximity_radius():
+    nav = NearestNavigator(S)
+    d = nav.decide(context([track(1, (3, 0)), track(2, (0, 6)), track(3, (-9, 0))]))
+    assert d.target_id == 2 and np.allclose(d.target_enu_m, (0, 6))
+    assert np.allclose(unit(d.navigation_enu_m_s), (0, 1))
+    hold = nav.decide(context([track(1, (3, 0)), track(2, (0, -2))]))
+    assert np.allclose(hold.navigation_enu_m_s, 0) and hold.target_id is None
+
+
+def test_nearest_informed_heads_for_the_goal_slowed_by_the_swarm():
+    near = NearestNavigator(S).decide(context([track(1, (1, 1))], goal=(30, 0)))
+    far = NearestNavigator(S).decide(context([track(1, (-12, 0))], goal=(30, 0)))
+    assert near.target_id is None and np.allclose(near.target_enu_m, (30, 0))
+    assert np.allclose(unit(near.navigation_enu_m_s), (1, 0))
+    assert np.linalg.norm(near.navigation_enu_m_s) > np.linalg.norm(far.navigation_enu_m_s)
+
+
+def test_boids_separation_alignment_cohesion_and_goal():
+    nav = BoidsNavigator(S)
+    away = nav.decide(context([track(1, (0.8, 0))])).navigation_enu_m_s
+    assert away[0] < 0 and abs(away[1]) < 1e-9                  # separation dominates close by
+    towards = nav.decide(context([track(1, (0, 6)), track(2, (0, 8))])).navigation_enu_m_s
+    assert np.allclose(unit(towards), (0, 1))                   # cohesion towards the centroid
+    aligned = nav.decide(context([track(1, (3, 0), v=(0, 1)), track(2, (-3, 0), v=(0, 1))])).navigation_enu_m_s
+    assert np.allclose(unit(aligned), (0, 1))                   # alignment with the neighbours' velocity
+    informed = nav.decide(context([], goal=(0, -20)))
+    assert np.allclose(informed.navigation_enu_m_s, (0, -S.max_speed_m_s))
+    assert np.allclose(nav.decide(context([])).navigation_enu_m_s, 0)
+
+
+def test_couzin_repulsion_takes_priority_over_attraction():
+    nav = CouzinNavigator(S, CouzinParams(repulsion_radius_m=1.5))
+    d = nav.decide(context([track(1, (1.0, 0)), track(2, (-8, 0)), track(3, (-8, 1))])).navigation_enu_m_s
+    assert np.allclose(d, (-S.max_speed_m_s, 0))                 # only away from the one in the zone
+
+
+def test_couzin_attraction_plus_alignment_at_constant_speed():
+    nav = CouzinNavigator(S)
+    d = nav.decide(context([track(1, (5, 0), v=(0, 1))])).navigation_enu_m_s
+    assert np.allclose(d, unit([1, 1]) * S.max_speed_m_s)       # r_ij + v̂_j
+    still = nav.decide(context([track(1, (5, 0))])).navigation_enu_m_s   # stationary: attraction only
+    assert np.allclose(still, (S.max_speed_m_s, 0))
+
+
+def test_couzin_informed_blend_with_weight_omega():
+    nav = CouzinNavigator(S, CouzinParams(goal_weight=1.0))
+    d = nav.decide(context([track(1, (5, 0))], goal=(0, 30))).navigation_enu_m_s
+    assert np.allclose(d, unit([1, 1]) * S.max_speed_m_s)       # (d̂ + ω ĝ)/‖·‖ with ω = 1
+    alone = CouzinNavigator(S).decide(context([], goal=(0, 30))).navigation_enu_m_s
+    assert np.allclose(alone, (0, S.max_speed_m_s))
+
+
+def test_couzin_without_neighbours_keeps_its_heading_or_holds():
+    nav = CouzinNavigator(S)
+    assert np.allclose(nav.decide(context([], velocity=(0.3, -0.3))).navigation_enu_m_s,
+                       unit([1, -1]) * S.max_speed_m_s)
+    assert np.allclose(nav.decide(context([])).navigation_enu_m_s, 0)
+
+
+coordinates = st.floats(-20, 20, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(coordinates, coordinates, st.floats(-2, 2), st.floats(-2, 2)), max_size=8),
+       st.one_of(st.none(), st.tuples(coordinates, coordinates)), st.sampled_from(["nearest", "boids", "couzin"]))
+def test_every_baseline_is_finite_and_capped_at_the_planner_speed(neighbours, goal, name):
+    tracks = [track(i, (x, y), (vx, vy)) for i, (x, y, vx, vy) in enumerate(neighbours)]
+    n = make_navigator(name, S).decide(context(tracks, goal=goal)).navigation_enu_m_s
+    assert n.shape == (2,) and np.all(np.isfinite(n))
+    assert np.linalg.norm(n) <= S.max_speed_m_s + 1e-9
