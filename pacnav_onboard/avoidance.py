@@ -14,17 +14,13 @@ def _rotate(vectors: np.ndarray, angles_rad: np.ndarray) -> np.ndarray:
 
 def avoidance_vector(position_enu_m: np.ndarray, obstacles_enu_m: np.ndarray, previous_command_enu_m_s: np.ndarray,
                      safety_radius_m: float, influence_radius_m: float, avoidance_gain: float,
-                     clamp_clearance_m: float, repulsion_below_speed_m_s: float,
-                     detour_sense: int = 0) -> np.ndarray:
+                     clamp_clearance_m: float, repulsion_below_speed_m_s: float) -> np.ndarray:
     """c = K^c Σ_r max(0, 1/δ_r − 1/R^o) ĉ_r with δ_r = ‖p_i − o_r‖ − r clamped away from zero.
 
     ĉ_r is the unit vector away from o_r rotated by +α or −α, whichever is closer in angle to
     u_i[k−1] (eq. (7)); α grows from 0 at contact (pure repulsion) to π/2 at the edge of R^o, so the
     drone slides around a trunk instead of bouncing off it (reference behaviour). With u_i[k−1] near
-    zero there is no preferred side and ĉ_r is pure repulsion.
-
-    `detour_sense` ±1 rotates every ĉ_r by ±α instead (see `choose_detour_sense`); 0 is the paper's
-    per-obstacle choice."""
+    zero there is no preferred side and ĉ_r is pure repulsion."""
     if obstacles_enu_m.size == 0:
         return np.zeros(2)
     offset = position_enu_m - obstacles_enu_m
@@ -36,10 +32,7 @@ def avoidance_vector(position_enu_m: np.ndarray, obstacles_enu_m: np.ndarray, pr
         return np.zeros(2)
     away = offset[active] / distance[active, None]
     magnitude = magnitude[active]
-    if detour_sense:
-        alpha = 0.5 * np.pi * np.clip(clearance[active] / influence_radius_m, 0.0, 1.0)
-        directions = _rotate(away, detour_sense * alpha)
-    elif math.hypot(*previous_command_enu_m_s) < repulsion_below_speed_m_s:
+    if math.hypot(*previous_command_enu_m_s) < repulsion_below_speed_m_s:
         directions = away
     else:
         alpha = 0.5 * np.pi * np.clip(clearance[active] / influence_radius_m, 0.0, 1.0)
@@ -48,14 +41,3 @@ def avoidance_vector(position_enu_m: np.ndarray, obstacles_enu_m: np.ndarray, pr
         directions = np.where(choose_plus[:, None], plus, minus)
     return avoidance_gain * (magnitude[:, None] * directions).sum(axis=0)
 
-
-def choose_detour_sense(navigation_enu_m_s: np.ndarray, avoid_with_sense) -> tuple[int, np.ndarray]:
-    """The sense (+1 counter-clockwise, −1 clockwise) in which sliding around the obstacles makes more
-    progress along the navigation vector n, and c for it.
-
-    Not in the paper: choosing each obstacle's side from u_i[k−1] flips after every bounce off a row
-    of trunks (u then points back), so a drone facing a wall oscillates in place; committing to one
-    sense until the obstacles are behind it walks it around the wall. `avoid_with_sense(s)` is c for
-    sense s."""
-    options = [(sense, avoid_with_sense(sense)) for sense in (1, -1)]
-    return max(options, key=lambda option: float((navigation_enu_m_s + option[1]) @ navigation_enu_m_s))

@@ -12,7 +12,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from .avoidance import avoidance_vector, choose_detour_sense
+from .avoidance import avoidance_vector
 from .command import heading, limit_change, saturate, vertical_speed
 from .messages import DetectionFrame, OwnState, Scan, Track, VelocityCommand
 from .navigator import NavigationContext, Navigator
@@ -60,7 +60,6 @@ class Pipeline:
         self._scan: Scan | None = None
         self._scan_obstacles = np.zeros((0, 2))
         self._target_id: int | None = None
-        self._detour_sense = 0
 
     def _obstacles_from(self, scan: Scan | None) -> np.ndarray:
         """Scan obstacles in the local frame, converted once per scan (the service hands the same scan
@@ -70,28 +69,6 @@ class Pipeline:
             self._scan_obstacles = scan_obstacles_enu(scan, position, yaw, self.settings.scan_cluster_gap_m)
             self._scan = scan
         return self._scan_obstacles if scan is not None else np.zeros((0, 2))
-
-    def _avoidance(self, p: np.ndarray, scan_points: np.ndarray, neighbours: np.ndarray,
-                   navigation: np.ndarray) -> np.ndarray:
-        """c over trunks and neighbours. With `committed_detour`, the trunks' sense is chosen once and
-        kept while any trunk is within reach; neighbours, always around in a swarm, keep the paper's
-        per-obstacle choice (a sense committed against them would never be released)."""
-        s = self.settings
-
-        def avoid(obstacles: np.ndarray, sense: int) -> np.ndarray:
-            return avoidance_vector(p, obstacles, self.previous_command_enu_m_s, s.safety_radius_m,
-                                    s.influence_radius_m, s.avoidance_gain, s.clamp_clearance_m,
-                                    s.repulsion_below_speed_m_s, sense)
-
-        if not (s.committed_detour and not s.faithful):
-            return avoid(np.concatenate([scan_points, neighbours]), 0)
-        if self._detour_sense == 0:
-            self._detour_sense, c_trees = choose_detour_sense(navigation, lambda sense: avoid(scan_points, sense))
-        else:
-            c_trees = avoid(scan_points, self._detour_sense)
-        if not c_trees.any():
-            self._detour_sense = 0        # clear of trunks: the next one gets a fresh choice
-        return c_trees + avoid(neighbours, 0)
 
     def step(self, own_state: OwnState, detection_frames: Sequence[DetectionFrame], scan: Scan | None,
              now_s: float) -> PipelineOutput:
@@ -118,7 +95,10 @@ class Pipeline:
 
         neighbours = context.neighbours_enu_m
         scan_points = self._obstacles_from(scan)
-        c = self._avoidance(p, scan_points, neighbours, decision.navigation_enu_m_s)
+        obstacles = np.concatenate([scan_points, neighbours]) if len(neighbours) else scan_points
+        c = avoidance_vector(p, obstacles, self.previous_command_enu_m_s, s.safety_radius_m,
+                             s.influence_radius_m, s.avoidance_gain, s.clamp_clearance_m,
+                             s.repulsion_below_speed_m_s)
         u = saturate(decision.navigation_enu_m_s + c, s.max_speed_m_s)
         dt = 0.0 if self.previous_t_s is None else now_s - self.previous_t_s
         u = saturate(limit_change(u, self.previous_command_enu_m_s, s.max_accel_m_s2, dt), s.max_speed_m_s)

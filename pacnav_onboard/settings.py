@@ -44,8 +44,6 @@ class PlannerSettings:
     faithful: bool = param(False, "true = the paper's rules exactly; false = with this project's improvements")
     gate_criterion_ii_on_tracked: bool = param(
         True, "improvement: apply criterion (ii) only while the previous target is still tracked")
-    committed_detour: bool = param(
-        True, "improvement: slide around obstacles in one committed sense until clear, not per obstacle from u[k-1]")
     loop_aware_persistence: bool = param(
         True, "improvement: weight persistence by straightness (net displacement / path length)")
 

@@ -104,15 +104,3 @@ def test_scan_without_returns_gives_no_obstacles():
     scan = Scan(0.0, [0.0, 0.1, 0.2], [np.inf, np.nan, 40.0], 30.0)
     assert scan_obstacles_enu(scan, np.zeros(3), 0.0, 0.3).shape == (0, 2)
 
-
-def test_detour_sense_is_the_one_that_makes_progress_and_commits():
-    from pacnav_onboard.avoidance import choose_detour_sense
-    # goal east, a trunk slightly north of the straight line: going round it clockwise (south) is shorter
-    obstacles = np.array([[1.6, 0.3]])
-    n = np.array([1.0, 0.0])
-    sense, c = choose_detour_sense(n, lambda s: avoidance_vector(P0, obstacles, np.zeros(2), 1.0, 1.5, 1.0, 0.05, 0.05, s))
-    other = avoidance_vector(P0, obstacles, np.zeros(2), 1.0, 1.5, 1.0, 0.05, 0.05, -sense)
-    assert c[1] < 0 < other[1] and c[0] > other[0]      # south of the trunk, and less braking
-    # with the sense given, the previous command no longer decides the side
-    moving_north = avoidance_vector(P0, obstacles, np.array([0.0, 1.0]), 1.0, 1.5, 1.0, 0.05, 0.05, sense)
-    assert np.allclose(moving_north, c)
