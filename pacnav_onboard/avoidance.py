@@ -40,4 +40,3 @@ def avoidance_vector(position_enu_m: np.ndarray, obstacles_enu_m: np.ndarray, pr
         choose_plus = (plus @ previous_command_enu_m_s) >= (minus @ previous_command_enu_m_s)
         directions = np.where(choose_plus[:, None], plus, minus)
     return avoidance_gain * (magnitude[:, None] * directions).sum(axis=0)
-

@@ -1,18 +1,50 @@
-"""`pacnav-sim sitl`: the simulator's MAVLink side for the full stack. One emulated autopilot per drone
-of the scenario, on PX4 SITL's ports, so unmodified onboard services (or MAVSDK, MAVProxy, QGC) fly
-them; runs until interrupted.
+"""`pacnav-sim sitl`: the full stack in real time. The simulated world with one emulated autopilot per
+drone (`sim_bridge.vehicle_emulator`, PX4 by default) and the drones' sensors on Zenoh; with `--spawn`,
+one unmodified `pacnav-onboard` process per drone flies its vehicle.
 
-Vehicle k (0-based) is MAVLink system k+1, binds UDP 14580+k and sends to 127.0.0.1:14540+k, where
-the service for drone k listens (`autopilot.connection = "udpin:0.0.0.0:14540+k"`); it also answers
-whoever talks to it. The endpoints are written to `OUT/sitl_endpoints.json`.
+    pacnav-sim sitl --scenario FILE [--spawn] [--out DIR]
+
+Processes and ports (all on 127.0.0.1):
+- this process: the world loop (`sitl_swarm.SwarmWorld`, `rate_hz`), the MAVLink vehicles and one Zenoh
+  session. Vehicle k (0-based) is MAVLink system k+1, binds UDP 14580+k and sends to 14540+k (PX4 SITL's
+  convention). The Zenoh session (peer mode, no multicast scouting) listens on tcp/127.0.0.1:7447 and
+  publishes drone k's detections and scans on `pacnav/uav<k+1>/detections|scan`; it also watches every
+  `pacnav/*/telemetry`.
+- with `--spawn`, `pacnav-onboard --config DIR/uav<k+1>.toml` per drone: autopilot `udpin:127.0.0.1:14540+k`,
+  system id k+1, Zenoh peer connecting to the simulator's endpoint (so the N+1 sessions meet there),
+  `service.auto_takeoff = true` (arm, take off, offboard by itself), the scenario's [planner] overrides,
+  take-off height = planner.altitude_m, and `mission.goal_enu_m` (in the drone's own local frame, origin
+  at its start point) only on the informed drones. Its output goes to DIR/uav<k+1>.log. When a
+  conventional port is taken (another SITL running), free ports are used instead and written into the
+  configs and DIR/sitl_endpoints.json.
+
+Timing: drones start on the ground at their start points. The episode clock starts when every drone has
+been airborne at its take-off height; `run.timeout_s` counts from there, so times to goal compare with
+`pacnav-sim run` (whose drones start in the air). Take-off must complete within `startup_timeout_s` of
+the world starting. The episode ends when every drone is within the arrival radius, or at the timeout.
+Then every service gets SIGTERM (the world keeps flying while they hold and exit), is killed if it has
+not exited after `stop_timeout_s`, and DIR gets `metrics.json` (the `pacnav-sim run` metrics of one run),
+`run.png`, `sitl.json` (processes, exit codes, take-off times, world-loop health) and `pids.json`.
+
+Exit status: 0 when every process behaved (whatever the mission's outcome: see metrics.json), 1 when a
+service exited early, exited non-zero, had to be killed, or the swarm never got airborne. Without
+`--spawn`, the world runs until SIGINT/SIGTERM for services started by hand from the generated configs.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import dataclasses
 import json
 import logging
+import math
+import os
+import random
+import shutil
 import signal
+import socket
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,10 +52,16 @@ from pathlib import Path
 import numpy as np
 
 from drivers.autopilot import Flavour
+from pacnav_onboard.settings import OnboardConfig
 
-from .vehicle_emulator import EmulatorServer, VehicleEmulator, sitl_endpoint
+from .vehicle_emulator import EmulatorServer, EndpointConfig, VehicleEmulator, sitl_endpoint
 
 log = logging.getLogger(__name__)
+
+ZENOH_PORT = 7447
+STARTUP_TIMEOUT_S = 90.0     # world start → every drone airborne (process start, link, arm, take-off)
+STOP_TIMEOUT_S = 10.0        # SIGTERM → exit, before SIGKILL (the service itself needs < 2 s)
+PROGRESS_EVERY_S = 10.0      # a progress line per this much episode time
 
 
 @dataclass(frozen=True)
@@ -34,50 +72,540 @@ class SitlVehicle:
     yaw_rad: float
 
 
-def load_vehicles(scenario_path: str | Path) -> list[SitlVehicle]:
-    """The drones of a scenario, on the ground at their start points, facing as the scenario says.
-    The one place that reads the world, so the SITL lays vehicles out as the in-process simulator does."""
+def run_rngs(seed: int) -> list[np.random.Generator]:
+    """The run's independent random streams (world, detections, LiDAR, odometry), drawn from the seed
+    exactly as `runner.run_episode` draws them, so a seed gives the SITL the same forest, start points
+    and informed drones as `pacnav-sim run`."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4)]
+
+
+def load_world(scenario_path: str | Path):
+    """(scenario, world, [detection, lidar, odometry] generators) for the scenario's seed."""
     from .scenario import load_scenario
     from .world import make_world
 
     scenario = load_scenario(scenario_path)
-    world = make_world(scenario, np.random.default_rng(scenario.seed))
+    world_rng, *sensor_rngs = run_rngs(scenario.seed)
+    return scenario, make_world(scenario, world_rng), sensor_rngs
+
+
+def vehicles_of(world) -> list[SitlVehicle]:
     return [SitlVehicle(k, k + 1, (float(x), float(y), 0.0), world.start_yaw_rad)
             for k, (x, y) in enumerate(world.start_positions_m)]
 
 
+def load_vehicles(scenario_path: str | Path) -> list[SitlVehicle]:
+    """The drones of a scenario, on the ground at their start points, facing as the scenario says.
+    The one place that reads the world, so the SITL lays vehicles out as the in-process simulator does."""
+    return vehicles_of(load_world(scenario_path)[1])
+
+
+def uav_name(instance: int) -> str:
+    return f"uav{instance + 1}"
+
+
+# ---------------------------------------------------------------------------------------------------
+# ports
+
+
+@dataclass(frozen=True)
+class SitlPorts:
+    """Vehicle k binds `bind_base + k` and sends to `target_base + k`, where its service listens; the
+    simulator's Zenoh session listens on `zenoh_port`."""
+
+    count: int
+    target_base: int = 14540
+    bind_base: int = 14580
+    zenoh_port: int = ZENOH_PORT
+    host: str = "127.0.0.1"
+
+    def service_connection(self, k: int) -> str:
+        return f"udpin:{self.host}:{self.target_base + k}"
+
+    @property
+    def zenoh_endpoint(self) -> str:
+        return f"tcp/{self.host}:{self.zenoh_port}"
+
+    def overlaps(self) -> bool:
+        ranges = [range(self.target_base, self.target_base + self.count),
+                  range(self.bind_base, self.bind_base + self.count)]
+        return bool(set(ranges[0]) & set(ranges[1]))
+
+
+def _free(port: int, kind: int, host: str = "127.0.0.1") -> bool:
+    with socket.socket(socket.AF_INET, kind) as sock:
+        if kind == socket.SOCK_STREAM:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)   # TIME_WAIT is no obstacle
+        try:
+            sock.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def _udp_block_free(base: int, count: int, host: str) -> bool:
+    return 0 < base and base + count <= 65536 and all(_free(base + k, socket.SOCK_DGRAM, host) for k in range(count))
+
+
+def choose_ports(wanted: SitlPorts, *, spawn: bool, rng: random.Random | None = None) -> SitlPorts:
+    """The ports to use. With `spawn` (this process starts the services, so nobody else needs the
+    convention) the MAVLink ports move to a free block below the ephemeral range when any of `wanted`
+    is taken; without it the vehicles bind `wanted` (an error if taken) and the service ports belong to
+    whoever runs the services. The Zenoh port moves when taken in both cases (the generated configs and
+    sitl_endpoints.json say where it is)."""
+    rng = rng or random.Random()
+    ports = wanted
+    n, host = wanted.count, wanted.host
+    if spawn and not (_udp_block_free(ports.target_base, n, host) and _udp_block_free(ports.bind_base, n, host)):
+        for _ in range(200):
+            base = rng.randrange(20000, 30000 - 2 * n)
+            if _udp_block_free(base, 2 * n, host):
+                ports = dataclasses.replace(ports, target_base=base, bind_base=base + n)
+                break
+        else:
+            raise OSError("no free block of UDP ports for the vehicles")
+    if not _free(ports.zenoh_port, socket.SOCK_STREAM, host):
+        for _ in range(200):
+            port = rng.randrange(30000, 32000)
+            if _free(port, socket.SOCK_STREAM, host):
+                ports = dataclasses.replace(ports, zenoh_port=port)
+                break
+        else:
+            raise OSError("no free TCP port for the Zenoh session")
+    return ports
+
+
+# ---------------------------------------------------------------------------------------------------
+# service configs
+
+
+def service_config(scenario, world, instance: int, ports: SitlPorts, *, base: OnboardConfig | None = None,
+                   flavour: Flavour = Flavour.PX4) -> OnboardConfig:
+    """Drone `instance`'s onboard config: `base` (default: the built-in defaults) with the scenario's
+    [planner] overrides and, only if informed, the goal in its own local frame (`runner.drone_config`,
+    as `pacnav-sim run` flies it), connected to its emulated autopilot and to the simulator's Zenoh
+    session, taking off by itself to the planner's altitude."""
+    from .runner import drone_config
+
+    config = drone_config(base or OnboardConfig(), scenario, world, instance)
+    return dataclasses.replace(
+        config,
+        autopilot=dataclasses.replace(config.autopilot, connection=ports.service_connection(instance),
+                                      flavour=flavour.value, system_id=instance + 1,
+                                      takeoff_altitude_m=config.planner.altitude_m),
+        zenoh=dataclasses.replace(config.zenoh, mode="peer", listen=(), connect=(ports.zenoh_endpoint,)),
+        service=dataclasses.replace(config.service, uav=uav_name(instance), auto_takeoff=True))
+
+
+def write_service_configs(scenario, world, ports: SitlPorts, out: Path, *, base: OnboardConfig | None = None,
+                          flavour: Flavour = Flavour.PX4) -> list[Path]:
+    """DIR/uav<k+1>.toml for every drone; `pacnav-onboard check-config` accepts each."""
+    from pacnav_onboard.settings import DEFAULT_HEADER
+    from pacnav_onboard.settings_schema import render_toml
+
+    paths = []
+    for k in range(scenario.swarm.count):
+        config = service_config(scenario, world, k, ports, base=base, flavour=flavour)
+        role = (f"informed: goal {list(config.mission.goal_enu_m)} m in its own local frame"
+                if config.mission.goal_enu_m is not None else "uninformed")
+        header = (f"Generated by pacnav-sim sitl for {uav_name(k)} (MAVLink system {k + 1}) of scenario "
+                  f"{scenario.name!r}, seed {scenario.seed}; {role}.\n" + DEFAULT_HEADER)
+        path = out / f"{uav_name(k)}.toml"
+        path.write_text(render_toml(config, header))
+        paths.append(path)
+    return paths
+
+
+# ---------------------------------------------------------------------------------------------------
+# service processes
+
+#: Runs in the child before it becomes pacnav-onboard: ask the kernel for SIGTERM when this simulator
+#: dies (even by SIGKILL), so no service outlives it; then exec (same PID, same process).
+_SHIM = """
+import ctypes, os, signal, sys
+try:
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+except (OSError, AttributeError):
+    pass
+if os.getppid() != int(sys.argv[1]):
+    sys.exit(70)   # the simulator died before the request took effect
+os.execv(sys.argv[2], sys.argv[2:])
+"""
+
+
+def service_command(config_path: Path) -> list[str]:
+    """The command line of one service: the installed console script next to this interpreter."""
+    script = Path(sys.executable).with_name("pacnav-onboard")
+    if not script.exists():
+        found = shutil.which("pacnav-onboard")
+        script = Path(found) if found else None
+    if script is None:
+        return [sys.executable, "-m", "pacnav_onboard.cli", "--config", str(config_path)]
+    return [str(script), "--config", str(config_path)]
+
+
+@dataclass
+class ServiceProcess:
+    uav: str
+    config: Path
+    log: Path
+    process: asyncio.subprocess.Process
+    started_s: float
+    exit_code: int | None = None
+    exited_early: bool = False
+    terminated: bool = False
+    killed: bool = False
+    exit_after_sigterm_s: float | None = None
+
+    @property
+    def pid(self) -> int:
+        return self.process.pid
+
+    @property
+    def behaved(self) -> bool:
+        return self.exit_code == 0 and not self.exited_early and not self.killed
+
+    def as_json(self) -> dict:
+        return {"uav": self.uav, "pid": self.pid, "config": str(self.config), "log": str(self.log),
+                "exit_code": self.exit_code, "exited_early": self.exited_early, "killed": self.killed,
+                "exit_after_sigterm_s": self.exit_after_sigterm_s}
+
+
+async def spawn_service(uav: str, config: Path, log_path: Path) -> ServiceProcess:
+    env = {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1"}
+    command = service_command(config)
+    with open(log_path, "wb") as log_file:
+        process = await asyncio.create_subprocess_exec(
+            sys.executable, "-c", _SHIM, str(os.getpid()), *command, stdin=asyncio.subprocess.DEVNULL,
+            stdout=log_file, stderr=asyncio.subprocess.STDOUT, env=env,
+            start_new_session=True)   # a terminal's Ctrl-C reaches the simulator, which stops them in order
+    return ServiceProcess(uav, config, log_path, process, time.monotonic())
+
+
+async def stop_services(services: list[ServiceProcess], timeout_s: float) -> None:
+    """SIGTERM every running service, wait for all of them, SIGKILL the ones still there after
+    `timeout_s`; records exit codes."""
+    started = time.monotonic()
+    for s in services:
+        if s.process.returncode is None:
+            s.terminated = True
+            with contextlib.suppress(ProcessLookupError):
+                s.process.send_signal(signal.SIGTERM)
+
+    async def wait(s: ServiceProcess) -> None:
+        try:
+            await asyncio.wait_for(s.process.wait(), timeout=max(0.1, started + timeout_s - time.monotonic()))
+            if s.terminated:
+                s.exit_after_sigterm_s = round(time.monotonic() - started, 3)
+        except TimeoutError:
+            s.killed = True
+            with contextlib.suppress(ProcessLookupError):
+                s.process.kill()
+            await s.process.wait()
+        s.exit_code = s.process.returncode
+
+    await asyncio.gather(*(wait(s) for s in services))
+
+
+def _kill_all_now(services: list[ServiceProcess]) -> None:
+    """Last resort when the loop is going away: nothing may outlive the simulator."""
+    for s in services:
+        if s.process.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                s.process.kill()
+
+
+# ---------------------------------------------------------------------------------------------------
+# the run
+
+
+@dataclass
+class _Run:
+    scenario: object
+    world: object
+    ports: SitlPorts
+    flavour: Flavour
+    out: Path
+    spawn: bool
+    rate_hz: float
+    startup_timeout_s: float
+    stop_timeout_s: float
+    sensor_rngs: list
+    base_config: OnboardConfig | None
+    started_wall_s: float = dataclasses.field(default_factory=time.perf_counter)
+    interrupted: str | None = None
+    problems: list[str] = dataclasses.field(default_factory=list)
+
+
 def run_sitl(scenario_path: str | Path, spawn: bool = False, out_dir: str | Path | None = None, *,
              flavour: Flavour = Flavour.PX4, target_host: str = "127.0.0.1", target_port_base: int = 14540,
-             bind_port_base: int = 14580, rate_hz: float = 50.0) -> int:
-    """Run the emulated autopilots until SIGINT/SIGTERM; returns the exit code."""
-    if spawn:
-        raise NotImplementedError("--spawn (one pacnav-onboard per drone) is not implemented yet")
-    vehicles = load_vehicles(scenario_path)
+             bind_port_base: int = 14580, rate_hz: float = 50.0, zenoh_port: int = ZENOH_PORT,
+             startup_timeout_s: float = STARTUP_TIMEOUT_S, stop_timeout_s: float = STOP_TIMEOUT_S,
+             config: OnboardConfig | None = None) -> int:
+    """Run the full stack (see the module docstring); returns the exit code. `config` is the onboard
+    config every service starts from (default: the built-in one)."""
+    scenario, world, sensor_rngs = load_world(scenario_path)
+    n = scenario.swarm.count
+    out = Path(out_dir if out_dir is not None else "out/sitl")
+    out.mkdir(parents=True, exist_ok=True)
+    wanted = SitlPorts(n, target_port_base, bind_port_base, zenoh_port, target_host)
+    if wanted.overlaps():
+        raise ValueError(f"{n} vehicles: ports {target_port_base}+k and {bind_port_base}+k overlap")
+    ports = choose_ports(wanted, spawn=spawn)
+    if ports != wanted:
+        print(f"sitl: conventional ports in use; vehicles on udp {ports.bind_base}+k -> {ports.target_base}+k, "
+              f"zenoh {ports.zenoh_endpoint}", flush=True)
+    if scenario.controller.name != "pacnav":
+        print(f"sitl: the services fly PACNav; the scenario's controller {scenario.controller.name!r} "
+              "applies to pacnav-sim run/batch only", flush=True)
+    run = _Run(scenario, world, ports, flavour, out, spawn, rate_hz, startup_timeout_s, stop_timeout_s,
+               sensor_rngs, config)
+    return asyncio.run(_main(run))
+
+
+def _write_endpoints(run: _Run, vehicles: list[SitlVehicle], endpoints: list[EndpointConfig]) -> None:
+    (run.out / "sitl_endpoints.json").write_text(json.dumps([
+        {"system_id": v.system_id, "uav": uav_name(v.instance), "flavour": run.flavour.value,
+         "vehicle_port": e.bind_port, "service_connection": run.ports.service_connection(v.instance),
+         "zenoh": run.ports.zenoh_endpoint, "start_world_m": v.start_world_m}
+        for v, e in zip(vehicles, endpoints)], indent=2) + "\n")
+
+
+async def _main(run: _Run) -> int:
+    from .runner import vehicle_params
+    from .sitl_swarm import Episode, SwarmWorld, TelemetryWatch, ZenohHub
+
+    scenario, world, ports = run.scenario, run.world, run.ports
+    n = scenario.swarm.count
+    uavs = [uav_name(k) for k in range(n)]
+    vehicles = vehicles_of(world)
+    params = vehicle_params(scenario)
     now_s = time.monotonic()
-    emulators = [VehicleEmulator(v.system_id, flavour, now_s=now_s, start_world_m=v.start_world_m, yaw_rad=v.yaw_rad)
-                 for v in vehicles]
-    endpoints = [sitl_endpoint(v.instance, target_host=target_host, target_port_base=target_port_base,
-                               bind_port_base=bind_port_base) for v in vehicles]
-    if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "sitl_endpoints.json").write_text(json.dumps([
-            {"system_id": v.system_id, "flavour": flavour.value, "vehicle_port": e.bind_port,
-             "service_connection": f"udpin:0.0.0.0:{e.target[1]}", "start_world_m": v.start_world_m}
-            for v, e in zip(vehicles, endpoints)], indent=2) + "\n")
-    for v, e in zip(vehicles, endpoints):
-        log.info("vehicle %d (%s, system %d) on udp %s:%d -> %s:%d", v.instance, flavour.value, v.system_id,
-                 e.bind_host, e.bind_port, *e.target)
-    asyncio.run(_serve(emulators, endpoints, rate_hz))
-    return 0
+    emulators = [VehicleEmulator(v.system_id, run.flavour, now_s=now_s, start_world_m=v.start_world_m,
+                                 yaw_rad=v.yaw_rad, vehicle_params=params) for v in vehicles]
+    endpoints = [sitl_endpoint(v.instance, target_host=ports.host, target_port_base=ports.target_base,
+                               bind_port_base=ports.bind_base) for v in vehicles]
+    _write_endpoints(run, vehicles, endpoints)
+    config_paths = write_service_configs(scenario, world, ports, run.out, base=run.base_config, flavour=run.flavour)
+    takeoff_m = scenario.planner_settings(run.base_config.planner if run.base_config else None).altitude_m
+    episode = Episode(n, world.goal_m, scenario.arrival_radius_m, scenario.run.timeout_s, takeoff_m,
+                      run.startup_timeout_s if run.spawn else math.inf)   # by hand: no start-up bound
 
-
-async def _serve(emulators, endpoints, rate_hz: float) -> None:
-    stop = asyncio.Event()
     loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    ended = asyncio.Event()
+
+    def interrupt(name: str) -> None:
+        run.interrupted = run.interrupted or name
+        stop.set()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, stop.set)
-    async with EmulatorServer(emulators, endpoints, rate_hz=rate_hz) as server, asyncio.TaskGroup() as tasks:
-        ticker = tasks.create_task(server.run(), name="sitl-tick")
-        await stop.wait()
-        ticker.cancel()
+        loop.add_signal_handler(sig, interrupt, signal.Signals(sig).name)
+
+    watch = TelemetryWatch(uavs)
+
+    def from_zenoh(telemetry) -> None:   # on a Zenoh thread
+        with contextlib.suppress(RuntimeError):   # the loop closed while Zenoh was still delivering
+            loop.call_soon_threadsafe(watch.on_telemetry, telemetry)
+
+    informed = [uavs[k] for k in np.flatnonzero(world.informed)]
+    print(f"sitl {scenario.name}: {n} drones (informed: {', '.join(informed) or 'none'}), {len(world.forest)} trees, "
+          f"goal {list(map(float, world.goal_m))} m, arrival radius {scenario.arrival_radius_m:.1f} m, timeout "
+          f"{scenario.run.timeout_s:.0f} s after take-off; {run.flavour.value} vehicles on udp "
+          f"{ports.bind_base}..{ports.bind_base + n - 1} -> {ports.target_base}..{ports.target_base + n - 1}, "
+          f"zenoh {ports.zenoh_endpoint}", flush=True)
+
+    services: list[ServiceProcess] = []
+    sim = None
+    try:
+        with ZenohHub(ports.zenoh_endpoint, uavs, on_telemetry=from_zenoh) as hub:
+            async with EmulatorServer(emulators, endpoints, rate_hz=run.rate_hz) as server:
+                sim = SwarmWorld(scenario, world, emulators, params, episode, start_s=time.monotonic(),
+                                 detect_rng=run.sensor_rngs[0], lidar_rng=run.sensor_rngs[1],
+                                 odometry_rng=run.sensor_rngs[2])
+                ticker = asyncio.create_task(_tick(sim, server, hub, run.rate_hz, ended), name="sitl-world")
+                try:
+                    if run.spawn:
+                        for uav, path in zip(uavs, config_paths):
+                            services.append(await spawn_service(uav, path, run.out / f"{uav}.log"))
+                        (run.out / "pids.json").write_text(json.dumps(
+                            {"sitl": os.getpid(), "services": {s.uav: s.pid for s in services}}, indent=2) + "\n")
+                        print(f"started {n} pacnav-onboard services (configs and logs: {run.out}/uavN.toml, "
+                              f"uavN.log)", flush=True)
+                    else:
+                        print(f"serving until interrupted; start services with: pacnav-onboard --config "
+                              f"{run.out}/uavN.toml", flush=True)
+                    await _supervise(run, sim, ticker, stop, ended, services)
+                    if services:
+                        await stop_services(services, run.stop_timeout_s)
+                finally:
+                    _kill_all_now(services)
+                    ticker.cancel()
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await ticker
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+        _kill_all_now(services)
+    return _report(run, sim, watch, services)
+
+
+async def _tick(sim, server: EmulatorServer, hub, rate_hz: float, ended: asyncio.Event) -> None:
+    """The real-time world loop: absolute deadlines at `rate_hz`; after a stall it resynchronises
+    instead of bursting (the world integrates the elapsed time in sub-steps)."""
+    period_s = 1.0 / rate_hz
+    last_s = deadline_s = time.monotonic()
+    next_report_s = 0.0
+    while True:
+        deadline_s += period_s
+        delay_s = deadline_s - time.monotonic()
+        await asyncio.sleep(max(delay_s, 0.0))
+        now_s = time.monotonic()
+        if now_s - deadline_s > 0.25:
+            deadline_s = now_s
+        out = sim.step(now_s, now_s - last_s, time.time())
+        last_s = now_s
+        for endpoint in server.endpoints:
+            endpoint.send(endpoint.emulator.telemetry(now_s))
+        if out.frames is not None or out.scans is not None:
+            frames, scans = hub.publish(out)
+            sim.frames_published += frames
+            sim.scans_published += scans
+        episode = sim.episode
+        elapsed = episode.elapsed_s(now_s - sim.start_s)
+        if elapsed is not None and not episode.ended and elapsed >= next_report_s:
+            if next_report_s == 0.0:
+                first, last = min(episode.airborne_at_s), max(episode.airborne_at_s)
+                print(f"all {sim.count} drones airborne {last:.1f} s after the world started (first {first:.1f} s): "
+                      "episode clock started", flush=True)
+            else:
+                _progress(sim, elapsed)
+            next_report_s += PROGRESS_EVERY_S
+        if episode.ended and not ended.is_set():
+            ended.set()
+
+
+def _progress(sim, elapsed_s: float) -> None:
+    positions = np.array([e.state.position_world_m[:2] for e in sim.emulators])
+    distance = np.linalg.norm(positions - sim.world.goal_m, axis=1)
+    inside = int(np.sum(distance <= sim.episode.arrival_radius_m))
+    print(f"  t = {elapsed_s:5.1f} s: {inside}/{sim.count} within the arrival radius; distance to goal "
+          f"{distance.min():.1f}..{distance.max():.1f} m", flush=True)
+
+
+async def _supervise(run: _Run, sim, ticker: asyncio.Task, stop: asyncio.Event, ended: asyncio.Event,
+                     services: list[ServiceProcess]) -> None:
+    """Wait until the episode ends (with --spawn), an interrupt, a service exits, or the world loop fails."""
+    waits = {asyncio.create_task(stop.wait(), name="interrupt"), ticker}
+    if run.spawn:
+        waits.add(asyncio.create_task(ended.wait(), name="episode"))
+        exits = {asyncio.create_task(s.process.wait(), name=f"exit:{s.uav}"): s for s in services}
+        waits |= set(exits)
+    else:
+        exits = {}
+    try:
+        done, _ = await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for task in waits:
+            if task is not ticker:
+                task.cancel()
+    t_s = time.monotonic() - sim.start_s
+    if ticker in done:
+        ticker.result()   # the world loop crashed: raise its error
+        raise RuntimeError("the world loop stopped")
+    for task in done & set(exits):
+        s = exits[task]
+        s.exited_early, s.exit_code = True, s.process.returncode
+        run.problems.append(f"{s.uav} exited with code {s.exit_code} before the end of the episode "
+                            f"(see {s.log})")
+        print(f"{s.uav} exited early with code {s.exit_code}: stopping (see {s.log})", flush=True)
+    if run.interrupted:
+        print(f"interrupted ({run.interrupted}): stopping", flush=True)
+    sim.stop_recording(t_s)
+
+
+def _report(run: _Run, sim, watch, services: list[ServiceProcess]) -> int:
+    from .metrics import RunSummary, analyse_run, summarize
+    from .plots import plot_run
+    from .runner import RunResult
+    from .sitl_swarm import EpisodeEnd
+
+    scenario, world, out = run.scenario, run.world, run.out
+    episode = sim.episode
+    times, positions = sim.trajectory()
+    outcome = analyse_run(times, positions, world.forest, world.goal_m, scenario.arrival_radius_m,
+                          scenario.swarm.body_radius_m, scenario.run.timeout_s)
+    if episode.start_s is None:
+        outcome = dataclasses.replace(outcome, success=False, time_to_goal_s=None)
+    for s in services:
+        if s.exited_early:
+            continue
+        if s.killed:
+            run.problems.append(f"{s.uav} did not exit within {run.stop_timeout_s:g} s of SIGTERM: killed")
+        elif s.exit_code != 0:
+            run.problems.append(f"{s.uav} exited with code {s.exit_code} after SIGTERM (see {s.log})")
+    if run.spawn and episode.end == EpisodeEnd.NO_TAKEOFF:
+        missing = [uav_name(i) for i, t in enumerate(episode.airborne_at_s) if t is None]
+        run.problems.append(f"not airborne within {run.startup_timeout_s:g} s: {', '.join(missing)}")
+
+    wall_s = time.perf_counter() - run.started_wall_s
+    sim_time_s = max(float(times[-1]), 0.0) if episode.start_s is not None else 0.0
+    switches = np.array([watch.switches[u] for u in watch.uavs], dtype=np.int64)
+    summary = RunSummary(scenario.seed, outcome, scenario.swarm.count, int(switches.sum()), sim_time_s, wall_s)
+    metrics = summarize([summary], scenario.name, "pacnav", scenario.seed, wall_s)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")
+    result = RunResult(scenario.name, "pacnav (sitl)", scenario.seed, world, scenario.arrival_radius_m,
+                       scenario.swarm.body_radius_m, times, positions, switches, outcome, wall_s)
+    png = plot_run(result, out / "run.png")
+
+    ok = not run.problems
+    report = {
+        "ok": ok, "problems": run.problems, "interrupted": run.interrupted,
+        "scenario": scenario.name, "seed": scenario.seed, "flavour": run.flavour.value, "spawn": run.spawn,
+        "ports": {"vehicles_bind": [run.ports.bind_base, run.ports.bind_base + scenario.swarm.count - 1],
+                  "services_udpin": [run.ports.target_base, run.ports.target_base + scenario.swarm.count - 1],
+                  "zenoh": run.ports.zenoh_endpoint},
+        "episode": {"end": episode.end, "clock": "starts when every drone is airborne at its take-off height",
+                    "started_at_world_s": episode.start_s, "ended_at_world_s": episode.end_s,
+                    "airborne_at_world_s": episode.airborne_at_s, "informed": [uav_name(i) for i in
+                                                                               np.flatnonzero(world.informed)]},
+        "services": [s.as_json() for s in services],
+        "world_loop": {"rate_hz": run.rate_hz, "ticks": sim.ticks, "late_ticks": sim.late_ticks,
+                       "truncated_s": sim.truncated_s, "frames_published": sim.frames_published,
+                       "scans_published": sim.scans_published},
+        "telemetry": {"received": watch.received, "last_phase": watch.phase, "target_switches": watch.switches,
+                      "rejected": watch.rejected},
+        "wall_time_s": wall_s,
+    }
+    (out / "sitl.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
+
+    _print_outcome(run, outcome, episode, sim_time_s, services)
+    print(f"wrote {out / 'metrics.json'}, {png} and {out / 'sitl.json'}", flush=True)
+    if not ok:
+        for problem in run.problems:
+            print(f"problem: {problem}", file=sys.stderr, flush=True)
+    return 0 if ok else 1
+
+
+def _print_outcome(run: _Run, outcome, episode, sim_time_s: float, services: list[ServiceProcess]) -> None:
+    from .sitl_swarm import EpisodeEnd
+
+    scenario = run.scenario
+    if outcome.success:
+        head = (f"success: the whole swarm within {scenario.arrival_radius_m:.1f} m of the goal "
+                f"{outcome.time_to_goal_s:.1f} s after take-off")
+    elif outcome.collisions:
+        head = "failed: collision"
+    elif episode.end == EpisodeEnd.TIMEOUT:
+        head = f"failed: not every drone arrived within {scenario.run.timeout_s:.0f} s"
+    elif episode.end == EpisodeEnd.NO_TAKEOFF:
+        head = f"failed: the swarm was not airborne within {run.startup_timeout_s:.0f} s"
+    else:
+        head = f"stopped after {sim_time_s:.1f} s of episode"
+    print(f"{scenario.name} (full stack): {head}", flush=True)
+    print(f"  collisions: {outcome.uav_uav} UAV-UAV, {outcome.uav_tree} UAV-tree; min separation "
+          f"{outcome.min_separation_m:.2f} m, min trunk clearance {outcome.min_tree_clearance_m:.2f} m", flush=True)
+    if services:
+        print("  services: " + ", ".join(
+            f"{s.uav} {'killed' if s.killed else f'exit {s.exit_code}'}"
+            + (" (early)" if s.exited_early else "") for s in services), flush=True)

@@ -433,7 +433,7 @@ def test_sitl_runs_one_vehicle_per_drone_until_interrupted(tmp_path):
             heartbeat = _receive(receiver, "HEARTBEAT", timeout_s=10.0)
             assert heartbeat.get_srcSystem() == k + 1 and heartbeat.autopilot == MavAutopilot.PX4
         endpoints = (tmp_path / "sitl_endpoints.json").read_text()
-        assert f'"service_connection": "udpin:0.0.0.0:{target_base + 3}"' in endpoints
+        assert f'"service_connection": "udpin:127.0.0.1:{target_base + 3}"' in endpoints
         process.send_signal(signal.SIGTERM)
         assert process.wait(10.0) == 0
     finally:
