@@ -170,16 +170,20 @@ def from_mapping(cls: type, data: dict, source: str = "") -> Any:
     return result
 
 
-def load_toml(cls: type, path: str | Path) -> Any:
-    """Read and validate a TOML file into settings `cls`."""
+def read_toml(path: str | Path) -> dict:
+    """Parse a TOML file, or raise `SettingsError` saying why it could not be read."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise SettingsError([f"file not found: {path}"], str(path)) from None
     except tomllib.TOMLDecodeError as exc:
         raise SettingsError([f"not valid TOML: {exc}"], str(path)) from None
-    return from_mapping(cls, data, str(path))
+
+
+def load_toml(cls: type, path: str | Path) -> Any:
+    """Read and validate a TOML file into settings `cls`."""
+    return from_mapping(cls, read_toml(path), str(path))
 
 
 def replace_from_mapping(settings: Any, overrides: dict, prefix: str = "") -> Any:

@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import math
 import sys
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Mapping
 
 from pacnav_onboard.settings import OnboardConfig, PlannerSettings
 from pacnav_onboard.settings_schema import (
-    SettingsError, from_mapping, param, render_toml, replace_from_mapping, section,
+    SettingsError, from_mapping, param, read_toml, render_toml, replace_from_mapping, section,
 )
 
 CONTROLLERS = ("pacnav", "boids", "couzin", "nearest")
@@ -197,13 +196,7 @@ def scenario_from_mapping(data: Mapping, source: str = "", default_name: str = "
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file; its name defaults to the file's stem."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise SettingsError([f"file not found: {path}"], str(path)) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SettingsError([f"not valid TOML: {exc}"], str(path)) from None
-    return scenario_from_mapping(data, str(path), default_name=path.stem)
+    return scenario_from_mapping(read_toml(path), str(path), default_name=path.stem)
 
 
 REFERENCE_HEADER = """Scenario file reference: every key with its default (any section or key may be left out).
