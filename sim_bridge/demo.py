@@ -1,46 +1,81 @@
-"""`python -m sim_bridge.demo`: one run of the default `forest` scenario, its outcome and its picture.
+"""`python -m sim_bridge.demo` (`make demo`): the full stack on a 6-drone forest. Six unmodified
+`pacnav-onboard` services take off from the ground and fly emulated PX4 autopilots to the goal, seeing
+each other and the trunks only through their simulated sensors on Zenoh (`pacnav-sim sitl --spawn` on
+config/scenarios/demo.toml); about a minute in real time.
 
-    python -m sim_bridge.demo [--seed S] [--controller NAME] [--out DIR]
+    python -m sim_bridge.demo [--seed S] [--out DIR] [--in-process]
+
+`--in-process` flies the same scenario in the lock-step simulator instead (a few seconds).
+Exit status: the SITL's (0 when every process behaved), 2 for an invalid scenario.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
-from .plots import plot_run
-from .runner import run_episode
-from .scenario import CONTROLLERS, load_scenario
+DEMO = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "demo.toml"
 
-FOREST = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "forest.toml"
+
+def _summary(metrics: dict) -> str:
+    run = metrics["per_run"][0]
+    collisions = run["collisions"]
+    head = (f"success in {run['time_to_goal_s']:.1f} s after take-off" if run["success"]
+            else "arrived, but collided" if run["time_to_goal_s"] is not None
+            else "the swarm did not all arrive")
+    return (f"outcome: {head}; collisions {collisions['uav_uav']} UAV-UAV, {collisions['uav_tree']} UAV-tree; "
+            f"min separation {run['min_separation_m']:.2f} m, min trunk clearance {run['min_tree_clearance_m']:.2f} m")
+
+
+def _in_process(seed: int | None, out: Path) -> int:
+    from .metrics import summarize
+    from .plots import plot_run
+    from .runner import run_episode
+    from .scenario import load_scenario
+
+    scenario = load_scenario(DEMO)
+    result = run_episode(scenario, seed)
+    metrics = summarize([result.summary()], scenario.name, result.controller, result.seed, result.wall_time_s)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")
+    png = plot_run(result, out / "run.png")
+    informed = ", ".join(f"uav{i + 1}" for i in result.world.informed.nonzero()[0])
+    print(f"{scenario.name} in-process: {scenario.swarm.count} drones (informed: {informed}), "
+          f"{len(result.world.forest)} trees, seed {result.seed}; {result.sim_time_s:.1f} s simulated in "
+          f"{result.wall_time_s:.1f} s")
+    print(_summary(metrics))
+    print(f"picture: {png}\nmetrics: {out / 'metrics.json'}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sim_bridge.demo", description=__doc__.splitlines()[0])
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--controller", choices=CONTROLLERS, default="pacnav")
-    parser.add_argument("--out", type=Path, default=Path("out/demo"))
+    parser.add_argument("--seed", type=int, help="seed (default: the scenario's)")
+    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory (default: out/demo)")
+    parser.add_argument("--in-process", action="store_true", help="the lock-step simulator instead of the full stack")
     args = parser.parse_args(argv)
 
-    scenario = load_scenario(FOREST)
-    result = run_episode(scenario, args.seed, args.controller)
-    o = result.outcome
-    informed = ", ".join(str(i) for i in result.world.informed.nonzero()[0])
-    print(f"{scenario.name}: {scenario.swarm.count} drones (informed: {informed}), {len(result.world.forest)} trees, "
-          f"controller {result.controller}, seed {result.seed}")
-    if o.success:
-        print(f"  success: the whole swarm within {result.arrival_radius_m:.1f} m of the goal "
-              f"after {o.time_to_goal_s:.1f} s")
-    else:
-        reason = "collision" if o.collisions else f"not all drones arrived within {scenario.run.timeout_s:.0f} s"
-        print(f"  failed: {reason}")
-    print(f"  collisions: {o.uav_uav} UAV-UAV, {o.uav_tree} UAV-tree; min separation {o.min_separation_m:.2f} m, "
-          f"min trunk clearance {o.min_tree_clearance_m:.2f} m")
-    print(f"  {result.sim_time_s:.1f} s simulated in {result.wall_time_s:.1f} s "
-          f"({result.sim_time_s / result.wall_time_s:.0f}x real time)")
-    print(f"  picture: {plot_run(result, args.out / 'run.png')}")
-    return 0
+    from pacnav_onboard.settings_schema import SettingsError
+
+    try:
+        if args.in_process:
+            return _in_process(args.seed, args.out)
+        from .sitl import run_sitl
+
+        print(f"PACNav full-stack demo: {DEMO.name}, one pacnav-onboard process per drone against emulated "
+              f"PX4 autopilots; output in {args.out}", flush=True)
+        code = run_sitl(DEMO, spawn=True, out_dir=args.out, seed=args.seed)
+    except SettingsError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    metrics_path = args.out / "metrics.json"
+    if metrics_path.exists():
+        print(_summary(json.loads(metrics_path.read_text())))
+        print(f"picture: {args.out / 'run.png'}\nmetrics: {metrics_path}\n"
+              f"services: {args.out}/uavN.log (configs {args.out}/uavN.toml), processes: {args.out / 'sitl.json'}")
+    return code
 
 
 if __name__ == "__main__":

@@ -27,8 +27,10 @@ not exited after `stop_timeout_s`, and DIR gets `metrics.json` (the `pacnav-sim 
 `run.png`, `sitl.json` (processes, exit codes, take-off times, world-loop health) and `pids.json`.
 
 Exit status: 0 when every process behaved (whatever the mission's outcome: see metrics.json), 1 when a
-service exited early, exited non-zero, had to be killed, or the swarm never got airborne. Without
-`--spawn`, the world runs until SIGINT/SIGTERM for services started by hand from the generated configs.
+service exited early, exited non-zero, had to be killed, or the swarm never got airborne; 128 + signal
+when SIGINT/SIGTERM cut the episode short (the services are still stopped in order and the outputs
+written). Without `--spawn`, the world runs until SIGINT/SIGTERM (exit 0) for services started by hand
+from the generated configs.
 """
 
 from __future__ import annotations
@@ -37,7 +39,6 @@ import asyncio
 import contextlib
 import dataclasses
 import json
-import logging
 import math
 import os
 import random
@@ -55,8 +56,6 @@ from drivers.autopilot import Flavour
 from pacnav_onboard.settings import OnboardConfig
 
 from .vehicle_emulator import EmulatorServer, EndpointConfig, VehicleEmulator, sitl_endpoint
-
-log = logging.getLogger(__name__)
 
 ZENOH_PORT = 7447
 STARTUP_TIMEOUT_S = 90.0     # world start → every drone airborne (process start, link, arm, take-off)
@@ -79,12 +78,15 @@ def run_rngs(seed: int) -> list[np.random.Generator]:
     return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4)]
 
 
-def load_world(scenario_path: str | Path):
-    """(scenario, world, [detection, lidar, odometry] generators) for the scenario's seed."""
+def load_world(scenario_path: str | Path, seed: int | None = None):
+    """(scenario, world, [detection, lidar, odometry] generators) for `seed` (default: the scenario's;
+    the returned scenario carries the seed used)."""
     from .scenario import load_scenario
     from .world import make_world
 
     scenario = load_scenario(scenario_path)
+    if seed is not None:
+        scenario = dataclasses.replace(scenario, seed=seed)
     world_rng, *sensor_rngs = run_rngs(scenario.seed)
     return scenario, make_world(scenario, world_rng), sensor_rngs
 
@@ -261,10 +263,6 @@ class ServiceProcess:
     def pid(self) -> int:
         return self.process.pid
 
-    @property
-    def behaved(self) -> bool:
-        return self.exit_code == 0 and not self.exited_early and not self.killed
-
     def as_json(self) -> dict:
         return {"uav": self.uav, "pid": self.pid, "config": str(self.config), "log": str(self.log),
                 "exit_code": self.exit_code, "exited_early": self.exited_early, "killed": self.killed,
@@ -341,10 +339,10 @@ def run_sitl(scenario_path: str | Path, spawn: bool = False, out_dir: str | Path
              flavour: Flavour = Flavour.PX4, target_host: str = "127.0.0.1", target_port_base: int = 14540,
              bind_port_base: int = 14580, rate_hz: float = 50.0, zenoh_port: int = ZENOH_PORT,
              startup_timeout_s: float = STARTUP_TIMEOUT_S, stop_timeout_s: float = STOP_TIMEOUT_S,
-             config: OnboardConfig | None = None) -> int:
+             config: OnboardConfig | None = None, seed: int | None = None) -> int:
     """Run the full stack (see the module docstring); returns the exit code. `config` is the onboard
-    config every service starts from (default: the built-in one)."""
-    scenario, world, sensor_rngs = load_world(scenario_path)
+    config every service starts from (default: the built-in one); `seed` overrides the scenario's."""
+    scenario, world, sensor_rngs = load_world(scenario_path, seed)
     n = scenario.swarm.count
     out = Path(out_dir if out_dir is not None else "out/sitl")
     out.mkdir(parents=True, exist_ok=True)
@@ -402,7 +400,7 @@ async def _main(run: _Run) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, interrupt, signal.Signals(sig).name)
 
-    watch = TelemetryWatch(uavs)
+    watch = TelemetryWatch(uavs)   # its clock is set to the world's when the world starts
 
     def from_zenoh(telemetry) -> None:   # on a Zenoh thread
         with contextlib.suppress(RuntimeError):   # the loop closed while Zenoh was still delivering
@@ -423,6 +421,7 @@ async def _main(run: _Run) -> int:
                 sim = SwarmWorld(scenario, world, emulators, params, episode, start_s=time.monotonic(),
                                  detect_rng=run.sensor_rngs[0], lidar_rng=run.sensor_rngs[1],
                                  odometry_rng=run.sensor_rngs[2])
+                watch.t0_s = time.time()
                 ticker = asyncio.create_task(_tick(sim, server, hub, run.rate_hz, ended), name="sitl-world")
                 try:
                     if run.spawn:
@@ -559,6 +558,9 @@ def _report(run: _Run, sim, watch, services: list[ServiceProcess]) -> int:
     png = plot_run(result, out / "run.png")
 
     ok = not run.problems
+    code = 0 if ok else 1
+    if ok and run.spawn and run.interrupted and episode.end == EpisodeEnd.STOPPED:   # cut short: unfinished
+        code = 128 + signal.Signals[run.interrupted].value
     report = {
         "ok": ok, "problems": run.problems, "interrupted": run.interrupted,
         "scenario": scenario.name, "seed": scenario.seed, "flavour": run.flavour.value, "spawn": run.spawn,
@@ -573,18 +575,18 @@ def _report(run: _Run, sim, watch, services: list[ServiceProcess]) -> int:
         "world_loop": {"rate_hz": run.rate_hz, "ticks": sim.ticks, "late_ticks": sim.late_ticks,
                        "truncated_s": sim.truncated_s, "frames_published": sim.frames_published,
                        "scans_published": sim.scans_published},
-        "telemetry": {"received": watch.received, "last_phase": watch.phase, "target_switches": watch.switches,
-                      "rejected": watch.rejected},
+        "telemetry": {"received": watch.received, "phases_at_world_s": watch.phases,
+                      "target_switches": watch.switches, "rejected": watch.rejected,
+                      "last_counters": watch.counters()},
         "wall_time_s": wall_s,
     }
     (out / "sitl.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
 
     _print_outcome(run, outcome, episode, sim_time_s, services)
     print(f"wrote {out / 'metrics.json'}, {png} and {out / 'sitl.json'}", flush=True)
-    if not ok:
-        for problem in run.problems:
-            print(f"problem: {problem}", file=sys.stderr, flush=True)
-    return 0 if ok else 1
+    for problem in run.problems:
+        print(f"problem: {problem}", file=sys.stderr, flush=True)
+    return code
 
 
 def _print_outcome(run: _Run, outcome, episode, sim_time_s: float, services: list[ServiceProcess]) -> None:

@@ -1,0 +1,325 @@
+"""The real-time world of the full-stack SITL (`pacnav-sim sitl`): one loop owns the truth of every
+vehicle, the emulated autopilots decide what the airframes are asked to do, and the simulated sensors
+report on the truth to each drone's service over Zenoh.
+
+Per world tick (real time, `rate_hz`, 50 Hz by default) `SwarmWorld.step`:
+  1. asks every `VehicleEmulator` for its flight controller's velocity and heading (`control`),
+  2. advances the whole fleet with `vehicles.step_fleet` (the in-process simulator's dynamics, the
+     scenario's [dynamics]), in sub-steps of at most `max_substep_s` when the loop was late,
+  3. hands every emulator its stepped vehicle back (`set_state`: the ground stops it),
+  4. records the horizontal positions (the trajectory the metrics and the plot are computed from),
+  5. fires the detection and LiDAR sensors that are due (scenario rates, on the world clock) on the
+     true positions, stamped with the UNIX capture time the services judge staleness by,
+  6. updates the `Episode` (take-off latch, the clock, arrival, timeout).
+The caller then sends each emulator's due telemetry and publishes the sensor outputs. Everything runs
+on one event loop, so MAVLink messages are handled between ticks, never during one.
+
+`Episode` is the referee, pure: the episode clock starts when every drone has been airborne at its
+take-off height (take-off is not counted in `run.timeout_s`, so times to goal compare with `pacnav-sim
+run`, whose drones start in the air); the trajectory still includes the take-off, at negative times.
+`ZenohHub` is the simulator's one Zenoh session: it listens on loopback, publishes every drone's
+detections and scans on `<prefix>/<uav>/detections|scan`, and watches every service's telemetry.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from drivers import payloads
+from drivers.payloads import Reject, Telemetry
+from drivers.sensor_source import Channel
+from drivers.zenoh_io import key_expr, session_config
+from pacnav_onboard.messages import DetectionFrame, Scan
+from pacnav_onboard.settings import ZenohSettings
+
+from . import sensors
+from .scenario import Scenario
+from .vehicle_emulator import VehicleEmulator
+from .vehicles import FleetState, VehicleParams, step_fleet
+from .world import World
+
+#: a drone counts as airborne once armed and within this of its take-off height (the service's tolerance)
+AIRBORNE_TOLERANCE_M = 0.3
+
+
+class SensorClock:
+    """Fires at `rate_hz` on the world clock (first at t = 0), without accumulating rounding drift; a
+    late tick fires once, never in a burst."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period_s = 1.0 / rate_hz
+        self.count = 0
+
+    def due(self, t_s: float) -> bool:
+        if t_s + 1e-9 >= self.count * self.period_s:
+            self.count = math.floor((t_s + 1e-9) / self.period_s) + 1
+            return True
+        return False
+
+
+class EpisodeEnd:
+    ARRIVED = "arrived"          # every drone within the arrival radius
+    TIMEOUT = "timeout"          # run.timeout_s after the clock started
+    NO_TAKEOFF = "no_takeoff"    # not every drone airborne within the start-up bound
+    STOPPED = "stopped"          # ended from outside (interrupt, a service died)
+
+
+@dataclass
+class Episode:
+    """When the episode clock starts and when the episode ends; times are world seconds (0 = the
+    world loop started, vehicles on the ground)."""
+
+    count: int
+    goal_m: np.ndarray
+    arrival_radius_m: float
+    timeout_s: float
+    airborne_height_m: float
+    startup_timeout_s: float
+    airborne_at_s: list[float | None] = field(init=False)
+    start_s: float | None = field(default=None, init=False)   # the clock's zero: all airborne
+    end_s: float | None = field(default=None, init=False)
+    end: str | None = field(default=None, init=False)
+
+    def __post_init__(self) -> None:
+        self.goal_m = np.asarray(self.goal_m, dtype=float)
+        self.airborne_at_s = [None] * self.count
+
+    @property
+    def ended(self) -> bool:
+        return self.end is not None
+
+    def elapsed_s(self, t_s: float) -> float | None:
+        """Episode time (on the clock that starts with everyone airborne), None before it starts."""
+        return None if self.start_s is None else t_s - self.start_s
+
+    def update(self, t_s: float, positions_xy_m: np.ndarray, heights_m: np.ndarray, armed: Sequence[bool]) -> str | None:
+        """Look at one tick; returns how the episode ended, once, at the tick it ends."""
+        if self.ended:
+            return None
+        for i in range(self.count):
+            if self.airborne_at_s[i] is None and armed[i] and heights_m[i] >= self.airborne_height_m - AIRBORNE_TOLERANCE_M:
+                self.airborne_at_s[i] = t_s
+        if self.start_s is None and all(t is not None for t in self.airborne_at_s):
+            self.start_s = t_s
+        if self.start_s is None:
+            if t_s >= self.startup_timeout_s:
+                return self.finish(t_s, EpisodeEnd.NO_TAKEOFF)
+            return None
+        distance2 = np.sum((np.asarray(positions_xy_m, dtype=float) - self.goal_m) ** 2, axis=1)
+        if np.all(distance2 <= self.arrival_radius_m ** 2):
+            return self.finish(t_s, EpisodeEnd.ARRIVED)
+        if t_s - self.start_s >= self.timeout_s:
+            return self.finish(t_s, EpisodeEnd.TIMEOUT)
+        return None
+
+    def finish(self, t_s: float, end: str) -> str:
+        if not self.ended:
+            self.end_s, self.end = t_s, end
+        return self.end
+
+
+@dataclass(frozen=True, eq=False)
+class SensorOutput:
+    """What the sensors produced this tick: one frame / scan per drone, or None when not due."""
+
+    frames: list[DetectionFrame] | None = None
+    scans: list[Scan] | None = None
+
+
+class SwarmWorld:
+    """The vehicles' truth, stepped lock-step with their emulated autopilots; sans-I/O."""
+
+    def __init__(self, scenario: Scenario, world: World, emulators: Sequence[VehicleEmulator], params: VehicleParams,
+                 episode: Episode, *, start_s: float, detect_rng: np.random.Generator,
+                 lidar_rng: np.random.Generator, odometry_rng: np.random.Generator,
+                 max_substep_s: float = 0.05, max_step_s: float = 0.5) -> None:
+        self.scenario, self.world, self.params, self.episode = scenario, world, params, episode
+        self.emulators = list(emulators)
+        self.start_s = start_s
+        self._rngs = detect_rng, lidar_rng, odometry_rng
+        self.max_substep_s, self.max_step_s = max_substep_s, max_step_s
+        self._detection_clock = SensorClock(scenario.sensors.detections.rate_hz)
+        self._lidar_clock = SensorClock(scenario.sensors.lidar.rate_hz)
+        self.times_s: list[float] = []
+        self.positions_xy_m: list[np.ndarray] = []
+        self.recording = True
+        self.ticks = 0
+        self.late_ticks = 0          # ticks that needed sub-steps (the loop was late)
+        self.truncated_s = 0.0       # world time not integrated because a stall exceeded max_step_s
+        self.frames_published = 0
+        self.scans_published = 0
+        self._record(0.0)
+
+    @property
+    def count(self) -> int:
+        return len(self.emulators)
+
+    def _positions(self) -> np.ndarray:
+        return np.array([e.state.position_world_m for e in self.emulators], dtype=float)
+
+    def _record(self, t_s: float) -> None:
+        if self.recording:
+            self.times_s.append(t_s)
+            self.positions_xy_m.append(self._positions()[:, :2])
+
+    def step(self, now_s: float, dt_s: float, stamp_s: float) -> SensorOutput:
+        """Advance the world to `now_s` (the emulators' clock) by `dt_s`; `stamp_s` is the UNIX time the
+        sensor outputs are stamped with."""
+        self.ticks += 1
+        n = self.count
+        commands, yaws = np.zeros((n, 3)), np.full(n, np.nan)
+        for i, emulator in enumerate(self.emulators):
+            velocity, yaw = emulator.control(now_s)
+            commands[i] = velocity
+            if yaw is not None:
+                yaws[i] = yaw
+        if dt_s > self.max_step_s:
+            self.truncated_s += dt_s - self.max_step_s
+            dt_s = self.max_step_s
+        substeps = max(1, math.ceil(dt_s / self.max_substep_s - 1e-9))
+        if substeps > 1:
+            self.late_ticks += 1
+        fleet = FleetState.of([e.state for e in self.emulators])
+        for _ in range(substeps):
+            fleet = step_fleet(fleet, commands, yaws, dt_s / substeps, self.params, self._rngs[2])
+        for i, emulator in enumerate(self.emulators):
+            emulator.set_state(fleet.vehicle(i))
+
+        t_s = now_s - self.start_s
+        self._record(t_s)
+        positions = self._positions()
+        truth_yaws = np.array([e.state.yaw_rad for e in self.emulators])
+        out = SensorOutput()
+        spec = self.scenario.sensors
+        if self._detection_clock.due(t_s):
+            out = SensorOutput(frames=sensors.detect(self.world.forest, positions, truth_yaws, spec.detections,
+                                                     stamp_s, self._rngs[0]))
+        if self._lidar_clock.due(t_s):
+            out = SensorOutput(out.frames, sensors.scan(self.world.forest, positions, truth_yaws,
+                                                        self.scenario.swarm.body_radius_m, spec.lidar, stamp_s,
+                                                        self._rngs[1]))
+        if not self.episode.ended:
+            heights = np.array([e.state.local_position_enu_m()[2] for e in self.emulators])
+            if self.episode.update(t_s, positions[:, :2], heights, [e.armed for e in self.emulators]):
+                self.recording = False
+        return out
+
+    def stop_recording(self, t_s: float, why: str = EpisodeEnd.STOPPED) -> None:
+        """End the episode from outside (interrupt, a service died); the trajectory ends here."""
+        if not self.episode.ended:
+            self.episode.finish(t_s, why)
+        self.recording = False
+
+    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """(times (T,), positions (T, N, 2)) on the episode clock: 0 = every drone airborne (negative
+        during take-off); on the world clock if the episode clock never started."""
+        times = np.asarray(self.times_s, dtype=float)
+        offset = self.episode.start_s if self.episode.start_s is not None else 0.0
+        return times - offset, np.asarray(self.positions_xy_m, dtype=float).reshape(len(times), self.count, 2)
+
+
+class TelemetryWatch:
+    """What the services say about themselves (their Zenoh telemetry): the phases each went through
+    (stamped in seconds after `t0_s`, a UNIX time), its latest counters, and target switches counted as
+    the pipeline counts them (a new neighbour target replacing another) as far as the telemetry rate
+    samples them."""
+
+    def __init__(self, uavs: Sequence[str], t0_s: float = 0.0) -> None:
+        self.uavs = list(uavs)
+        self.t0_s = t0_s
+        self.phase: dict[str, str | None] = {u: None for u in self.uavs}
+        self.phases: dict[str, list[tuple[float, str]]] = {u: [] for u in self.uavs}
+        self.received: dict[str, int] = {u: 0 for u in self.uavs}
+        self.switches: dict[str, int] = {u: 0 for u in self.uavs}
+        self.rejected = 0
+        self.last: dict[str, Telemetry] = {}
+        self._target: dict[str, int | None] = {u: None for u in self.uavs}
+
+    def counters(self) -> dict[str, dict[str, int]]:
+        return {u: dict(t.counters) for u, t in self.last.items()}
+
+    def on_telemetry(self, telemetry: Telemetry | Reject) -> None:
+        if isinstance(telemetry, Reject) or telemetry.uav not in self.phase:
+            self.rejected += 1
+            return
+        uav = telemetry.uav
+        self.received[uav] += 1
+        self.last[uav] = telemetry
+        if telemetry.phase != self.phase[uav]:
+            self.phases[uav].append((round(telemetry.t_s - self.t0_s, 3), telemetry.phase))
+        self.phase[uav] = telemetry.phase
+        target = telemetry.target_id
+        if target is not None:
+            if self._target[uav] is not None and target != self._target[uav]:
+                self.switches[uav] += 1
+            self._target[uav] = target
+
+
+class ZenohHub:
+    """The simulator's Zenoh session: peer mode, listening on `listen` (loopback), no multicast.
+    `publish(i, output)` puts drone i's sensor outputs on its keys; telemetry of every drone is decoded
+    and handed to `on_telemetry` on Zenoh's threads (wrap it to cross into a loop)."""
+
+    def __init__(self, listen: str, uavs: Sequence[str], key_prefix: str = "pacnav",
+                 on_telemetry: Callable[[Telemetry | Reject], None] | None = None) -> None:
+        self.settings = ZenohSettings(mode="peer", listen=(listen,), connect=(), key_prefix=key_prefix)
+        self.uavs = list(uavs)
+        self._on_telemetry = on_telemetry
+        self._session = None
+        self._publishers: list[tuple] = []
+        self._subscriber = None
+        self._lock = threading.Lock()
+
+    def __enter__(self) -> ZenohHub:
+        import zenoh
+
+        zenoh.try_init_log_from_env()
+        self._session = zenoh.open(session_config(self.settings))
+        try:
+            self._publishers = [
+                (self._session.declare_publisher(key_expr(self.settings, uav, Channel.DETECTIONS), express=True),
+                 self._session.declare_publisher(key_expr(self.settings, uav, Channel.SCAN), express=True))
+                for uav in self.uavs]
+            if self._on_telemetry is not None:
+                callback = self._on_telemetry
+                self._subscriber = self._session.declare_subscriber(
+                    f"{self.settings.key_prefix}/*/{Channel.TELEMETRY.value}",
+                    lambda sample: callback(payloads.decode_telemetry(sample.payload.to_bytes())))
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        with self._lock:
+            if self._subscriber is not None:
+                self._subscriber.undeclare()
+                self._subscriber = None
+            for pair in self._publishers:
+                for publisher in pair:
+                    publisher.undeclare()
+            self._publishers = []
+            if self._session is not None:
+                self._session.close()
+                self._session = None
+
+    def publish(self, output: SensorOutput) -> tuple[int, int]:
+        """Publish one tick's sensor outputs; returns (frames, scans) published."""
+        frames = scans = 0
+        with self._lock:
+            if self._session is None:
+                return 0, 0
+            for i, (detections, scan) in enumerate(self._publishers):
+                if output.frames is not None:
+                    detections.put(payloads.encode_detections(output.frames[i]))
+                    frames += 1
+                if output.scans is not None:
+                    scan.put(payloads.encode_scan(output.scans[i]))
+                    scans += 1
+        return frames, scans
+
