@@ -34,7 +34,7 @@ class PlannerSettings:
     history_sample_s: float = param(0.5, "resampling interval of the path history, s", gt=0)
     min_history_elements: int = param(3, "criterion (iii): resampled history elements needed to be a candidate", ge=3)
     motion_threshold_m: float = param(0.02, "displacements shorter than this count as no motion, m", ge=0)
-    switching_margin: float = param(1.0, "keep the current target unless another scores higher by this (0 = plain argmax); 1.0 measured best", ge=0)
+    switching_margin: float = param(0.3, "keep the current target unless another scores higher by this (0 = plain argmax)", ge=0)
     altitude_m: float = param(2.0, "flight height held by the vertical channel, m above the local origin", gt=0)
     altitude_gain_per_s: float = param(1.0, "vertical speed per metre of height error, 1/s", gt=0)
     max_vertical_speed_m_s: float = param(0.5, "vertical command saturation, m/s", gt=0)
