@@ -79,20 +79,6 @@ def vehicle_params(scenario: Scenario) -> VehicleParams:
                          drift_std_m_per_sqrt_s=d.drift_std_m_per_sqrt_s)
 
 
-class _SensorClock:
-    """Fires at `rate_hz` on the tick grid (first at t = 0), without accumulating rounding drift."""
-
-    def __init__(self, rate_hz: float) -> None:
-        self.period_s = 1.0 / rate_hz
-        self.count = 0
-
-    def due(self, t_s: float) -> bool:
-        if t_s + 1e-9 >= self.count * self.period_s:
-            self.count = math.floor((t_s + 1e-9) / self.period_s) + 1
-            return True
-        return False
-
-
 def run_episode(scenario: Scenario, seed: int | None = None, controller: str | None = None,
                 config: OnboardConfig | None = None) -> RunResult:
     """Fly one episode. `seed` defaults to the scenario's, `controller` to its [controller] name, `config`
@@ -120,8 +106,8 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
     trajectory[0] = fleet.positions_world_m[:, :2]
     switches = np.zeros(n, dtype=np.int64)
     commands, yaw_commands = np.zeros((n, 3)), np.zeros(n)
-    detection_clock = _SensorClock(scenario.sensors.detections.rate_hz)
-    lidar_clock = _SensorClock(scenario.sensors.lidar.rate_hz)
+    detection_clock = sensors.SensorClock(scenario.sensors.detections.rate_hz)
+    lidar_clock = sensors.SensorClock(scenario.sensors.lidar.rate_hz)
     no_frames: list[DetectionFrame] = []
     frames: list[list[DetectionFrame]] = [no_frames] * n
     scans: list[Scan | None] = [None] * n

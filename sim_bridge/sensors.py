@@ -11,6 +11,7 @@ report them; no ground truth beyond what a sensor would measure reaches the pipe
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -167,3 +168,18 @@ def scan(forest: Forest, positions_world_m: np.ndarray, yaws_rad: np.ndarray, bo
     ranges[ranges > spec.range_m] = np.inf
     angles = beam_angles_rad(spec.beams)
     return [Scan(t_s, angles, ranges[i], spec.range_m) for i in range(n)]
+
+
+class SensorClock:
+    """Fires at `rate_hz` on the world clock (first at t = 0), without accumulating rounding drift; a
+    late tick fires once, never in a burst."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period_s = 1.0 / rate_hz
+        self.count = 0
+
+    def due(self, t_s: float) -> bool:
+        if t_s + 1e-9 >= self.count * self.period_s:
+            self.count = math.floor((t_s + 1e-9) / self.period_s) + 1
+            return True
+        return False

@@ -47,21 +47,6 @@ from .world import World
 AIRBORNE_TOLERANCE_M = 0.3
 
 
-class SensorClock:
-    """Fires at `rate_hz` on the world clock (first at t = 0), without accumulating rounding drift; a
-    late tick fires once, never in a burst."""
-
-    def __init__(self, rate_hz: float) -> None:
-        self.period_s = 1.0 / rate_hz
-        self.count = 0
-
-    def due(self, t_s: float) -> bool:
-        if t_s + 1e-9 >= self.count * self.period_s:
-            self.count = math.floor((t_s + 1e-9) / self.period_s) + 1
-            return True
-        return False
-
-
 class EpisodeEnd:
     ARRIVED = "arrived"          # every drone within the arrival radius
     TIMEOUT = "timeout"          # run.timeout_s after the clock started
@@ -143,8 +128,8 @@ class SwarmWorld:
         self.start_s = start_s
         self._rngs = detect_rng, lidar_rng, odometry_rng
         self.max_substep_s, self.max_step_s = max_substep_s, max_step_s
-        self._detection_clock = SensorClock(scenario.sensors.detections.rate_hz)
-        self._lidar_clock = SensorClock(scenario.sensors.lidar.rate_hz)
+        self._detection_clock = sensors.SensorClock(scenario.sensors.detections.rate_hz)
+        self._lidar_clock = sensors.SensorClock(scenario.sensors.lidar.rate_hz)
         self.times_s: list[float] = []
         self.positions_xy_m: list[np.ndarray] = []
         self.recording = True

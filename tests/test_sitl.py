@@ -21,7 +21,8 @@ from pacnav_onboard.settings import load_config
 from sim_bridge.runner import run_episode, vehicle_params
 from sim_bridge.scenario import load_scenario
 from sim_bridge.sitl import SitlPorts, choose_ports, load_vehicles, load_world, service_config, write_service_configs
-from sim_bridge.sitl_swarm import Episode, EpisodeEnd, SensorClock, SwarmWorld, TelemetryWatch
+from sim_bridge.sensors import SensorClock
+from sim_bridge.sitl_swarm import Episode, EpisodeEnd, SwarmWorld, TelemetryWatch
 from sim_bridge.vehicle_emulator import VehicleEmulator
 
 ROOT = Path(__file__).resolve().parents[1]
