@@ -22,6 +22,8 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_pipeline.py
+	$(PY) benchmarks/bench_sim.py --episodes 3
+	$(PY) benchmarks/bench_service.py --seconds 20
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
