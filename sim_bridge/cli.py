@@ -51,6 +51,9 @@ def _parser() -> argparse.ArgumentParser:
     sitl.add_argument("--scenario", required=True, type=Path, help="scenario TOML file")
     sitl.add_argument("--spawn", action="store_true", help="also start one pacnav-onboard service per drone")
     sitl.add_argument("--out", type=Path, default=Path("out"), help="output directory (default: out)")
+    sitl.add_argument("--seed", type=int, help="seed (default: the scenario's)")
+    sitl.add_argument("--config", type=Path, help="onboard config every service starts from (default: built-in)")
+    sitl.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4", help="emulated autopilot (default px4)")
     return parser
 
 
@@ -105,9 +108,13 @@ def cmd_batch(args) -> int:
 
 
 def cmd_sitl(args) -> int:
+    from drivers.autopilot import Flavour
+
     from .sitl import run_sitl   # the full-stack bridge; imported only when asked for
 
-    return int(run_sitl(args.scenario, args.spawn, args.out) or 0)
+    config = load_config(args.config) if args.config else None
+    return int(run_sitl(args.scenario, args.spawn, args.out, flavour=Flavour(args.flavour), config=config,
+                        seed=args.seed) or 0)
 
 
 def main(argv: list[str] | None = None) -> int:
