@@ -1,5 +1,6 @@
-"""The README's results grid: PACNav and the three baselines on `open`, `forest` and `dense`, with 1, 2 and
-4 informed drones out of 10, anonymous detections. Prints a Markdown table of success rate (95 % Wilson
+"""The README's results grid: pacnav and 3 baselines × open/forest/dense × 1, 2, 4 informed drones of 10.
+
+Anonymous detections throughout. Prints a Markdown table of success rate (95 % Wilson
 interval), median time to goal over the successful runs, collisions and the minimum separation; each
 cell's metrics JSON is kept in --out, and --reuse skips cells already there (a long grid can resume).
 
@@ -58,7 +59,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=20, help="runs per cell (default 20)")
     parser.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
-    parser.add_argument("--seed", type=int, default=1000, help="first seed of every cell (default 1000)")
+    # Seeds 1000–1002 tuned the baselines' weights (sim_bridge/baselines.py): the table uses other ones.
+    parser.add_argument("--seed", type=int, default=2000, help="first seed of every cell (default 2000)")
     parser.add_argument("--out", type=Path, default=ROOT / "out" / "results", help="per-cell metrics JSON")
     parser.add_argument("--reuse", action="store_true", help="keep cells already computed with these runs/seed")
     parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=SCENARIOS)
