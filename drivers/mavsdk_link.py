@@ -50,6 +50,7 @@ from .mavlink_session import (
     parse_connection,
 )
 from .mavlink_tables import MavResult
+from .owned_tasks import OwnedTasks
 
 log = logging.getLogger(__name__)
 
@@ -79,8 +80,7 @@ class MavsdkLink:
         self._direct: MavlinkDirectAsync | None = None
         self._start_s = clock()
         self._stack: contextlib.AsyncExitStack | None = None
-        self._tasks: asyncio.TaskGroup | None = None
-        self._children: set[asyncio.Task] = set()
+        self._owned = OwnedTasks()
 
     # -- lifecycle -----------------------------------------------------------------------------------
 
@@ -88,23 +88,16 @@ class MavsdkLink:
         self._stack = contextlib.AsyncExitStack()
         configuration = Configuration.create_manual(self._own_system, self.settings.component_id, False)
         self._mavsdk = await self._stack.enter_async_context(Mavsdk(configuration))
-        self._tasks = await self._stack.enter_async_context(asyncio.TaskGroup())
+        await self._owned.open(self._stack)
         await self._mavsdk.add_any_connection(self._url)
-        self._spawn(self._discover(), "mavsdk-discover")
-        self._spawn(self._supervise(), "mavsdk-supervisor")
+        self._owned.spawn(self._discover(), "mavsdk-discover")
+        self._owned.spawn(self._supervise(), "mavsdk-supervisor")
         return self
 
     async def __aexit__(self, *exc) -> None:
         assert self._stack is not None
-        for task in list(self._children):
-            task.cancel()
+        self._owned.cancel_all()
         await self._stack.aclose()
-
-    def _spawn(self, coroutine, name: str) -> None:
-        assert self._tasks is not None
-        task = self._tasks.create_task(coroutine, name=name)
-        self._children.add(task)
-        task.add_done_callback(self._children.discard)
 
     async def _discover(self) -> None:
         assert self._mavsdk is not None
@@ -114,10 +107,10 @@ class MavsdkLink:
         self._action = ActionAsync(system)
         self._direct = MavlinkDirectAsync(system)
         telemetry = TelemetryAsync(system)
-        self._spawn(self._heartbeats(self._direct), "mavsdk-heartbeats")
-        self._spawn(self._follow(telemetry.subscribe_position_velocity_ned(), self._on_position), "mavsdk-position")
-        self._spawn(self._follow(telemetry.subscribe_attitude_euler(), self._on_attitude), "mavsdk-attitude")
-        self._spawn(self._follow(telemetry.subscribe_landed_state(), self._on_landed), "mavsdk-landed")
+        self._owned.spawn(self._heartbeats(self._direct), "mavsdk-heartbeats")
+        self._owned.spawn(self._follow(telemetry.subscribe_position_velocity_ned(), self._on_position), "mavsdk-position")
+        self._owned.spawn(self._follow(telemetry.subscribe_attitude_euler(), self._on_attitude), "mavsdk-attitude")
+        self._owned.spawn(self._follow(telemetry.subscribe_landed_state(), self._on_landed), "mavsdk-landed")
         for set_rate in (telemetry.set_rate_position_velocity_ned, telemetry.set_rate_attitude_euler):
             with contextlib.suppress(MavsdkError):   # best effort: the defaults are usable too
                 await set_rate(_TELEMETRY_RATE_HZ)

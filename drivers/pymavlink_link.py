@@ -42,6 +42,7 @@ from .mavlink_session import (
     reconnect_delay_s,
 )
 from .mavlink_tables import MavCmd, MavResult, MsgId
+from .owned_tasks import OwnedTasks
 
 log = logging.getLogger(__name__)
 
@@ -172,8 +173,7 @@ class PymavlinkLink:
         self._waiters: dict[tuple, list[asyncio.Future]] = {}
         self._link_up = asyncio.Event()
         self._start_s = clock()
-        self._tasks: asyncio.TaskGroup | None = None
-        self._children: set[asyncio.Task] = set()
+        self._owned = OwnedTasks()
         self._stack: contextlib.AsyncExitStack | None = None
         self.reconnects = 0
 
@@ -181,26 +181,19 @@ class PymavlinkLink:
 
     async def __aenter__(self) -> PymavlinkLink:
         self._stack = contextlib.AsyncExitStack()
-        self._tasks = await self._stack.enter_async_context(asyncio.TaskGroup())
+        await self._owned.open(self._stack)
         self._stack.callback(self._close_transport)
         try:
             await self._open_transport()
         except OSError as error:   # e.g. the serial adapter is not plugged in yet: the supervisor retries
             log.warning("cannot open %s: %s", self.settings.connection, error)
-        self._spawn(self._supervise(), "autopilot-supervisor")
+        self._owned.spawn(self._supervise(), "autopilot-supervisor")
         return self
 
     async def __aexit__(self, *exc) -> None:
         assert self._stack is not None
-        for task in self._children:
-            task.cancel()
+        self._owned.cancel_all()
         await self._stack.aclose()
-
-    def _spawn(self, coroutine, name: str) -> None:
-        assert self._tasks is not None
-        task = self._tasks.create_task(coroutine, name=name)
-        self._children.add(task)
-        task.add_done_callback(self._children.discard)
 
     async def _open_transport(self) -> None:
         endpoint = self._endpoint
@@ -293,7 +286,7 @@ class PymavlinkLink:
         self._link_up.set()
         status = self._session.status(self._clock())
         log.info("autopilot %s system %d up", status.flavour.value, status.system_id)
-        self._spawn(self._request_streams(), "autopilot-stream-rates")
+        self._owned.spawn(self._request_streams(), "autopilot-stream-rates")
 
     async def _request_streams(self) -> None:
         """Ask for the state at the rates the control loop needs (ArduPilot streams little unasked)."""
