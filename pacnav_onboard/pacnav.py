@@ -3,14 +3,27 @@ vector (paper §III; DESIGN.md §4). Collision avoidance and command shaping are
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .navigation import informed_navigation, informed_slowdown, uninformed_navigation
 from .navigator import NavigationContext, NavigationDecision
 from .path_history import PathHistories
-from .path_metrics import path_persistence, path_similarity, path_straightness
+from .path_metrics import newest_and_oldest, path_persistence, path_similarity, path_straightness
 from .settings import PlannerSettings
 from .target_selection import CandidateInputs, candidate_mask, candidate_scores, select_target
+
+
+@dataclass(frozen=True, eq=False)
+class _HistoryMetrics:
+    """γ_ij, σ_ijl and the history ends, rows aligned with the track ids they were computed for."""
+
+    persistence: np.ndarray
+    similarity: np.ndarray
+    newest_enu_m: np.ndarray
+    oldest_enu_m: np.ndarray
+    element_count: np.ndarray
 
 
 class PacnavNavigator:
@@ -22,26 +35,27 @@ class PacnavNavigator:
     name = "pacnav"
 
     def __init__(self, settings: PlannerSettings) -> None:
-        self.faithful = settings.faithful
         self.switching_margin = 0.0 if settings.faithful else settings.switching_margin
         self.gate_criterion_ii_on_tracked = settings.gate_criterion_ii_on_tracked and not settings.faithful
         self.loop_aware = settings.loop_aware_persistence and not settings.faithful
         self.target_id: int | None = None
         self.previous_target_enu_m: np.ndarray | None = None
         self._metrics_key: tuple | None = None
-        self._metrics: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros((0, 0)))
+        self._metrics: _HistoryMetrics | None = None
 
-    def _persistence_similarity(self, histories: PathHistories, ids: tuple[int, ...],
-                                settings: PlannerSettings) -> tuple[np.ndarray, np.ndarray]:
-        """γ and σ for the tracks `ids`, recomputed only when the histories changed (every sample
-        interval or when the track set changes), not at every 20 Hz tick."""
+    def _history_metrics(self, histories: PathHistories, ids: tuple[int, ...],
+                         settings: PlannerSettings) -> _HistoryMetrics:
+        """Everything PACNav reads from the histories of the tracks `ids`, recomputed only when the
+        histories changed (every sample interval or when the track set changes), not at every tick."""
         key = (histories.version, ids)
         if key != self._metrics_key:
             samples = histories.positions(ids)
             gamma = path_persistence(samples, settings.motion_threshold_m, settings.min_history_elements)
             if self.loop_aware:
                 gamma = np.minimum(gamma, gamma * path_straightness(samples))
-            self._metrics = (gamma, path_similarity(samples, settings.motion_threshold_m))
+            newest, oldest = newest_and_oldest(samples)
+            self._metrics = _HistoryMetrics(gamma, path_similarity(samples, settings.motion_threshold_m),
+                                            newest, oldest, np.isfinite(samples[:, :, 0]).sum(axis=1))
             self._metrics_key = key
         return self._metrics
 
@@ -58,20 +72,15 @@ class PacnavNavigator:
             return NavigationDecision(n, None, context.goal_enu_m)
 
         ids = tuple(t.track_id for t in context.tracks)
-        gamma, sigma = self._persistence_similarity(context.histories, ids, s)
-        samples = context.histories.positions(ids)
-        finite = np.isfinite(samples[:, :, 0])
-        rows = np.arange(len(ids))
-        newest = samples[rows, np.argmax(finite, axis=1)] if ids else np.zeros((0, 2))
-        oldest = samples[rows, samples.shape[1] - 1 - np.argmax(finite[:, ::-1], axis=1)] if ids else np.zeros((0, 2))
+        h = self._history_metrics(context.histories, ids, s)
         previous_tracked = self.target_id in ids
         apply_criterion_ii = previous_tracked or not self.gate_criterion_ii_on_tracked
         mask = candidate_mask(
-            CandidateInputs(ids, distances, newest, oldest, finite.sum(axis=1)),
+            CandidateInputs(ids, distances, h.newest_enu_m, h.oldest_enu_m, h.element_count),
             s.proximity_radius_m, s.min_history_elements,
             self.previous_target_enu_m if apply_criterion_ii else None,
             self.target_id if previous_tracked else None)
-        scores = candidate_scores(gamma, sigma, mask)
+        scores = candidate_scores(h.persistence, h.similarity, mask)
         chosen = select_target(ids, scores, mask, self.target_id if previous_tracked else None,
                                self.switching_margin)
         if chosen is None and previous_tracked:
@@ -82,7 +91,8 @@ class PacnavNavigator:
             return NavigationDecision(np.zeros(2), None, None, candidate_report)
 
         row = ids.index(chosen)
-        target = newest[row] if finite[row].any() else neighbours[row]   # d_i[k] = [H_ij*]_1, eq. (1)
+        # d_i[k] = [H_ij*]_1, eq. (1); a track kept before its first sample is aimed at directly
+        target = h.newest_enu_m[row] if h.element_count[row] else neighbours[row]
         n = uninformed_navigation(p, target, neighbours, s.navigation_gain, s.lookahead_m,
                                   s.safety_radius_m, s.proximity_radius_m)
         self.target_id = chosen

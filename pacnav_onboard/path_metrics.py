@@ -47,13 +47,19 @@ def path_straightness(samples_enu_m: np.ndarray) -> np.ndarray:
     displacement = samples_enu_m[:, :-1] - samples_enu_m[:, 1:]
     valid = np.isfinite(displacement).all(axis=2)
     path_length = np.where(valid, np.linalg.norm(np.nan_to_num(displacement), axis=2), 0.0).sum(axis=1)
-    finite = np.isfinite(samples_enu_m[:, :, 0])
-    has = finite.any(axis=1)
-    newest = np.argmax(finite, axis=1)
-    oldest = samples_enu_m.shape[1] - 1 - np.argmax(finite[:, ::-1], axis=1)
-    rows = np.arange(samples_enu_m.shape[0])
-    net = np.linalg.norm(np.nan_to_num(samples_enu_m[rows, newest] - samples_enu_m[rows, oldest]), axis=1)
+    newest, oldest = newest_and_oldest(samples_enu_m)
+    has = np.isfinite(newest[:, 0])
+    net = np.linalg.norm(np.nan_to_num(newest - oldest), axis=1)
     return np.where(has & (path_length > 1e-9), np.minimum(net / np.maximum(path_length, 1e-9), 1.0), 0.0)
+
+
+def newest_and_oldest(samples_enu_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """[H_ij]_1 and the oldest element of each history, (n, 2) each; NaN rows for empty histories."""
+    finite = np.isfinite(samples_enu_m[:, :, 0])
+    rows = np.arange(samples_enu_m.shape[0])
+    newest = samples_enu_m[rows, np.argmax(finite, axis=1)]
+    oldest = samples_enu_m[rows, samples_enu_m.shape[1] - 1 - np.argmax(finite[:, ::-1], axis=1)]
+    return newest, oldest
 
 
 def path_similarity(samples_enu_m: np.ndarray, motion_threshold_m: float) -> np.ndarray:

@@ -76,3 +76,12 @@ def test_loop_has_high_step_cosine_but_low_straightness():
     assert path_persistence(samples, 0.02)[0] > 0.7
     assert path_straightness(samples)[0] < 0.25
     assert path_straightness(newest_first([[0, 0], [1, 0], [2, 0]]))[0] == pytest.approx(1.0)
+
+
+def test_newest_and_oldest_skip_missing_slots():
+    from pacnav_onboard.path_metrics import newest_and_oldest
+    samples = np.full((2, 4, 2), np.nan)
+    samples[0, 1:3] = [[2, 0], [1, 0]]            # newest slot missing, oldest slot missing
+    newest, oldest = newest_and_oldest(samples)
+    assert np.allclose(newest[0], [2, 0]) and np.allclose(oldest[0], [1, 0])
+    assert np.isnan(newest[1]).all() and np.isnan(oldest[1]).all()
