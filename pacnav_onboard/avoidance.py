@@ -6,10 +6,7 @@ import math
 
 import numpy as np
 
-
-def _rotate(vectors: np.ndarray, angles_rad: np.ndarray) -> np.ndarray:
-    c, s = np.cos(angles_rad), np.sin(angles_rad)
-    return np.stack([c * vectors[:, 0] - s * vectors[:, 1], s * vectors[:, 0] + c * vectors[:, 1]], axis=1)
+from .compiled import kernel
 
 
 def avoidance_vector(position_enu_m: np.ndarray, obstacles_enu_m: np.ndarray, previous_command_enu_m_s: np.ndarray,
@@ -21,22 +18,41 @@ def avoidance_vector(position_enu_m: np.ndarray, obstacles_enu_m: np.ndarray, pr
     u_i[k−1] (eq. (7)); α grows from 0 at contact (pure repulsion) to π/2 at the edge of R^o, so the
     drone slides around a trunk instead of bouncing off it (reference behaviour). With u_i[k−1] near
     zero there is no preferred side and ĉ_r is pure repulsion."""
-    if obstacles_enu_m.size == 0:
-        return np.zeros(2)
-    offset = position_enu_m - obstacles_enu_m
-    distance = np.hypot(offset[:, 0], offset[:, 1])
-    clearance = np.maximum(distance - safety_radius_m, clamp_clearance_m)
-    magnitude = np.maximum(0.0, 1.0 / clearance - 1.0 / influence_radius_m)
-    active = (magnitude > 0.0) & (distance > 1e-9)
-    if not active.any():
-        return np.zeros(2)
-    away = offset[active] / distance[active, None]
-    magnitude = magnitude[active]
-    if math.hypot(*previous_command_enu_m_s) < repulsion_below_speed_m_s:
-        directions = away
-    else:
-        alpha = 0.5 * np.pi * np.clip(clearance[active] / influence_radius_m, 0.0, 1.0)
-        plus, minus = _rotate(away, alpha), _rotate(away, -alpha)
-        choose_plus = (plus @ previous_command_enu_m_s) >= (minus @ previous_command_enu_m_s)
-        directions = np.where(choose_plus[:, None], plus, minus)
-    return avoidance_gain * (magnitude[:, None] * directions).sum(axis=0)
+    obstacles = np.ascontiguousarray(obstacles_enu_m, dtype=float).reshape(-1, 2)
+    c_x, c_y = _avoidance_sum(float(position_enu_m[0]), float(position_enu_m[1]), obstacles,
+                              float(previous_command_enu_m_s[0]), float(previous_command_enu_m_s[1]),
+                              float(safety_radius_m), float(influence_radius_m), float(clamp_clearance_m),
+                              float(repulsion_below_speed_m_s))
+    return np.array([avoidance_gain * c_x, avoidance_gain * c_y])
+
+
+@kernel
+def _avoidance_sum(p_x, p_y, obstacles, u_x, u_y, safety_radius_m, influence_radius_m, clamp_clearance_m,
+                   repulsion_below_speed_m_s):
+    """Σ_r max(0, 1/δ_r − 1/R^o) ĉ_r, eq. (6)–(8), before the gain K^c."""
+    sum_x, sum_y = 0.0, 0.0
+    pure_repulsion = math.hypot(u_x, u_y) < repulsion_below_speed_m_s
+    for k in range(obstacles.shape[0]):
+        o_x, o_y = p_x - obstacles[k, 0], p_y - obstacles[k, 1]
+        distance = math.hypot(o_x, o_y)
+        # written so that a NaN obstacle fails the test and adds nothing
+        if not (distance > 1e-9 and distance - safety_radius_m < influence_radius_m):
+            continue
+        clearance = max(distance - safety_radius_m, clamp_clearance_m)
+        if not clearance < influence_radius_m:   # max(0, ·) of eq. (6)
+            continue
+        magnitude = 1.0 / clearance - 1.0 / influence_radius_m
+        away_x, away_y = o_x / distance, o_y / distance
+        if pure_repulsion:
+            sum_x += magnitude * away_x
+            sum_y += magnitude * away_y
+            continue
+        alpha = 0.5 * math.pi * (clearance / influence_radius_m)
+        along, across = magnitude * math.cos(alpha), magnitude * math.sin(alpha)
+        # Rotating ĉ by ±α changes its dot product with u by ±sin α (ĉ⊥ · u), ĉ⊥ = ĉ turned +90°:
+        # the +α side is the closer one in angle exactly when ĉ⊥ · u ≥ 0.
+        if away_x * u_y - away_y * u_x < 0.0:
+            across = -across
+        sum_x += along * away_x - across * away_y
+        sum_y += across * away_x + along * away_y
+    return sum_x, sum_y

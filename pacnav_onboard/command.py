@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 
+from .compiled import kernel
+
 
 def saturate(vector: np.ndarray, limit: float) -> np.ndarray:
     """Scale `vector` down to norm `limit`; non-finite vectors become zero (never fly on NaN)."""
@@ -25,19 +27,31 @@ def limit_change(command: np.ndarray, previous: np.ndarray, max_accel_m_s2: floa
 def vertical_speed(altitude_m: float, target_altitude_m: float, gain_per_s: float, max_speed_m_s: float) -> float:
     """Altitude hold: proportional vertical speed, saturated."""
     speed = gain_per_s * (target_altitude_m - altitude_m)
-    return float(np.clip(speed, -max_speed_m_s, max_speed_m_s)) if math.isfinite(speed) else 0.0
+    return float(min(max(speed, -max_speed_m_s), max_speed_m_s)) if math.isfinite(speed) else 0.0
 
 
 def heading(mode: str, current_yaw_rad: float, command_enu_m_s: np.ndarray, neighbour_offsets_enu_m: np.ndarray) -> float:
     """Yaw setpoint: towards the mean bearing of visible neighbours (keeps them in a limited camera field
     of view) or along the motion; the current heading when neither defines a direction."""
     if mode == "neighbours" and neighbour_offsets_enu_m.size:
-        distance = np.hypot(neighbour_offsets_enu_m[:, 0], neighbour_offsets_enu_m[:, 1])
-        near = distance > 1e-6
-        if near.any():
-            mean = (neighbour_offsets_enu_m[near] / distance[near, None]).mean(axis=0)
-            if math.hypot(*mean) > 1e-3:
-                return math.atan2(mean[1], mean[0])
+        mean_x, mean_y = _mean_bearing(np.ascontiguousarray(neighbour_offsets_enu_m, dtype=float).reshape(-1, 2))
+        if math.hypot(mean_x, mean_y) > 1e-3:
+            return math.atan2(mean_y, mean_x)
     if math.hypot(command_enu_m_s[0], command_enu_m_s[1]) > 0.1:
         return math.atan2(command_enu_m_s[1], command_enu_m_s[0])
     return current_yaw_rad
+
+
+@kernel
+def _mean_bearing(offsets):
+    """Mean of the unit vectors towards the neighbours not on top of the drone; zero without any."""
+    sum_x, sum_y, count = 0.0, 0.0, 0
+    for k in range(offsets.shape[0]):
+        distance = math.hypot(offsets[k, 0], offsets[k, 1])
+        if distance > 1e-6:
+            sum_x += offsets[k, 0] / distance
+            sum_y += offsets[k, 1] / distance
+            count += 1
+    if count == 0:
+        return 0.0, 0.0
+    return sum_x / count, sum_y / count

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 
+from .compiled import kernel
+
 
 def lookahead_point(position_enu_m: np.ndarray, target_enu_m: np.ndarray, lookahead_m: float) -> np.ndarray:
     """a_n: the point at most `lookahead_m` from p_i on the straight line to the target.
@@ -24,7 +26,7 @@ def informed_slowdown(neighbour_distances_m: np.ndarray, proximity_radius_m: flo
     """max(V^m, 1 − Σ_j ‖p̌_ij − p_i‖ / (2 R^f |N_i|)) of eq. (5); V^m with no neighbours in view."""
     if neighbour_distances_m.size == 0:
         return min_normalised_speed
-    mean_distance = float(np.mean(neighbour_distances_m))
+    mean_distance = float(neighbour_distances_m.sum()) / neighbour_distances_m.size
     return max(min_normalised_speed, 1.0 - mean_distance / (2.0 * proximity_radius_m))
 
 
@@ -40,14 +42,26 @@ def uninformed_navigation(position_enu_m: np.ndarray, target_enu_m: np.ndarray, 
     """n_U = K^n (a_n − p_i) towards d_i[k], with the component pointing at each neighbour whose
     clearance δ = ‖p̌_ij − p_i‖ − r is below R^f scaled by (δ/R^f)^8, so a follower does not run into
     the drone ahead (reference behaviour; DESIGN.md §4)."""
-    n = navigation_gain * (lookahead_point(position_enu_m, target_enu_m, lookahead_m) - position_enu_m)
-    offsets = neighbours_enu_m - position_enu_m
-    distances = np.hypot(offsets[:, 0], offsets[:, 1])
-    # sequential over the few close neighbours: each scaling acts on what the previous ones left
-    for k in np.flatnonzero((distances > 1e-9) & (distances - safety_radius_m < proximity_radius_m)):
-        towards = offsets[k] / distances[k]
-        component = float(n @ towards)
+    n_x, n_y = (navigation_gain * (lookahead_point(position_enu_m, target_enu_m, lookahead_m)
+                                   - position_enu_m)).tolist()
+    neighbours = np.ascontiguousarray(neighbours_enu_m, dtype=float).reshape(-1, 2)
+    return np.array(_scale_towards_close(n_x, n_y, float(position_enu_m[0]), float(position_enu_m[1]), neighbours,
+                                         float(safety_radius_m), float(proximity_radius_m)))
+
+
+@kernel
+def _scale_towards_close(n_x, n_y, p_x, p_y, neighbours, safety_radius_m, proximity_radius_m):
+    """n with its component towards each close neighbour scaled by (δ/R^f)^8, neighbour by neighbour:
+    each scaling acts on what the previous ones left."""
+    for k in range(neighbours.shape[0]):
+        o_x, o_y = neighbours[k, 0] - p_x, neighbours[k, 1] - p_y
+        distance = math.hypot(o_x, o_y)
+        if not (distance > 1e-9 and distance - safety_radius_m < proximity_radius_m):
+            continue
+        towards_x, towards_y = o_x / distance, o_y / distance
+        component = n_x * towards_x + n_y * towards_y
         if component > 0.0:
-            scale = (max(distances[k] - safety_radius_m, 0.0) / proximity_radius_m) ** 8
-            n = n - (1.0 - scale) * component * towards
-    return n
+            scale = (max(distance - safety_radius_m, 0.0) / proximity_radius_m) ** 8
+            n_x -= (1.0 - scale) * component * towards_x
+            n_y -= (1.0 - scale) * component * towards_y
+    return n_x, n_y

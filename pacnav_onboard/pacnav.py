@@ -10,7 +10,7 @@ import numpy as np
 from .navigation import informed_navigation, informed_slowdown, uninformed_navigation
 from .navigator import NavigationContext, NavigationDecision
 from .path_history import PathHistories
-from .path_metrics import newest_and_oldest, path_persistence, path_similarity, path_straightness
+from .path_metrics import path_persistence, path_similarity, path_steps, path_straightness
 from .settings import PlannerSettings
 from .target_selection import CandidateInputs, candidate_mask, candidate_scores, select_target
 
@@ -49,13 +49,12 @@ class PacnavNavigator:
         histories changed (every sample interval or when the track set changes), not at every tick."""
         key = (histories.version, ids)
         if key != self._metrics_key:
-            samples = histories.positions(ids)
-            gamma = path_persistence(samples, settings.motion_threshold_m, settings.min_history_elements)
+            steps = path_steps(histories.positions(ids), settings.motion_threshold_m)
+            gamma = path_persistence(steps, settings.min_history_elements)
             if self.loop_aware:
-                gamma = np.minimum(gamma, gamma * path_straightness(samples))
-            newest, oldest = newest_and_oldest(samples)
-            self._metrics = _HistoryMetrics(gamma, path_similarity(samples, settings.motion_threshold_m),
-                                            newest, oldest, np.isfinite(samples[:, :, 0]).sum(axis=1))
+                gamma = np.minimum(gamma, gamma * path_straightness(steps))
+            self._metrics = _HistoryMetrics(gamma, path_similarity(steps), steps.newest_enu_m,
+                                            steps.oldest_enu_m, steps.element_count)
             self._metrics_key = key
         return self._metrics
 
@@ -85,7 +84,7 @@ class PacnavNavigator:
                                self.switching_margin)
         if chosen is None and previous_tracked:
             chosen = self.target_id            # no candidates: keep following while still tracked
-        candidate_report = {ids[k]: float(scores[k]) for k in np.flatnonzero(mask)}
+        candidate_report = {i: score for i, score, candidate in zip(ids, scores.tolist(), mask.tolist()) if candidate}
         if chosen is None:                     # nobody to follow: hold position
             self.target_id = None
             return NavigationDecision(np.zeros(2), None, None, candidate_report)

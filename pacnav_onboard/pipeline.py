@@ -75,7 +75,8 @@ class Pipeline:
         s = self.settings
         self.poses.add(own_state)
         rejected: dict[str, int] = {}
-        for frame in sorted(detection_frames, key=lambda f: f.t_s):
+        for frame in (detection_frames if len(detection_frames) <= 1 else
+                      sorted(detection_frames, key=lambda f: f.t_s)):
             if frame.t_s > now_s + self.config.tracker.max_frame_future_s:
                 # the tracker has no clock: a frame from the future would make every real one look stale
                 rejected["future_frame"] = rejected.get("future_frame", 0) + len(frame)

@@ -11,6 +11,10 @@ import numpy as np
 from .messages import OwnState
 
 
+def _time(state: OwnState) -> float:
+    return state.t_s
+
+
 class PoseBuffer:
     def __init__(self, span_s: float = 2.0) -> None:
         self.span_s = span_s
@@ -31,8 +35,7 @@ class PoseBuffer:
         states = self._states
         if not states:
             raise LookupError("no own state yet")
-        times = [s.t_s for s in states]
-        k = bisect.bisect_left(times, t_s)
+        k = bisect.bisect_left(states, t_s, key=_time)
         if k == 0:
             return states[0].position_enu_m, states[0].yaw_rad
         if k == len(states):

@@ -7,32 +7,53 @@ weight a wide trunk by the number of beams it covers.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from .compiled import kernel
 from .messages import Scan
 
 
 def scan_obstacles_enu(scan: Scan, position_enu_m: np.ndarray, yaw_rad: float, cluster_gap_m: float) -> np.ndarray:
     """Nearest point of each cluster of returns, in the local ENU plane (m, 2), for the drone pose at
     the scan's time. Beams with inf, NaN, non-positive or beyond-range values are no return."""
-    ranges = scan.ranges_m
-    hit = np.isfinite(ranges) & (ranges > 0.0) & (ranges < scan.range_max_m)
-    if not hit.any():
-        return np.zeros((0, 2))
-    index = np.flatnonzero(hit)
-    angles = scan.angles_rad[index] + yaw_rad
-    r = ranges[index]
-    points = np.stack([r * np.cos(angles), r * np.sin(angles)], axis=1)
-    steps = np.diff(points, axis=0)
-    gaps = np.hypot(steps[:, 0], steps[:, 1])
-    # a missed beam between two hits also splits: a gap in the scan is open space
-    breaks = (gaps > cluster_gap_m) | (np.diff(index) > 1)
-    cluster = np.concatenate([[0], np.cumsum(breaks)])
     a = scan.angles_rad
-    full_circle = a.size > 1 and abs(a[-1] - a[0]) + abs(a[1] - a[0]) >= 2 * np.pi - 1e-6
-    if full_circle and cluster[-1] > 0 and index[0] == 0 and index[-1] == ranges.size - 1 \
-            and np.hypot(*(points[0] - points[-1])) <= cluster_gap_m:
-        cluster[cluster == cluster[-1]] = 0   # the obstacle straddles the scan's seam
-    order = np.lexsort((r, cluster))
-    first = np.concatenate([[True], np.diff(cluster[order]) != 0])
-    return points[order[first]] + position_enu_m[:2]
+    full_circle = a.size > 1 and abs(a[-1] - a[0]) + abs(a[1] - a[0]) >= 2 * math.pi - 1e-6
+    points = _cluster_nearest(a, scan.ranges_m, float(scan.range_max_m), float(yaw_rad), float(cluster_gap_m),
+                              full_circle)
+    return points + position_enu_m[:2]
+
+
+@kernel
+def _cluster_nearest(angles_rad, ranges_m, range_max_m, yaw_rad, cluster_gap_m, full_circle):
+    """One beam at a time: a cluster ends at a missed beam or a jump wider than the gap, and keeps its
+    nearest return (the first one on a tie), body-frame angles rotated by the yaw."""
+    beams = ranges_m.shape[0]
+    nearest = np.empty((beams, 2))
+    nearest_r = np.empty(beams)
+    clusters = 0
+    last_beam, last_x, last_y = -2, 0.0, 0.0
+    first_x, first_y = 0.0, 0.0
+    for k in range(beams):
+        r = ranges_m[k]
+        if not (r > 0.0 and r < range_max_m):   # NaN, inf, non-positive, beyond range: no return
+            continue
+        angle = angles_rad[k] + yaw_rad
+        x, y = r * math.cos(angle), r * math.sin(angle)
+        if clusters == 0 or k != last_beam + 1 or math.hypot(x - last_x, y - last_y) > cluster_gap_m:
+            nearest[clusters, 0], nearest[clusters, 1], nearest_r[clusters] = x, y, r
+            clusters += 1
+        elif r < nearest_r[clusters - 1]:
+            nearest[clusters - 1, 0], nearest[clusters - 1, 1], nearest_r[clusters - 1] = x, y, r
+        if last_beam == -2:
+            first_x, first_y = x, y
+        last_beam, last_x, last_y = k, x, y
+    # A full circle whose first and last beams hit one obstacle: the obstacle straddles the scan's seam,
+    # and the last cluster is the first one's other end.
+    if (full_circle and clusters > 1 and last_beam == beams - 1 and ranges_m[0] > 0.0
+            and ranges_m[0] < range_max_m and math.hypot(first_x - last_x, first_y - last_y) <= cluster_gap_m):
+        if nearest_r[clusters - 1] < nearest_r[0]:
+            nearest[0, 0], nearest[0, 1] = nearest[clusters - 1, 0], nearest[clusters - 1, 1]
+        clusters -= 1
+    return nearest[:clusters].copy()

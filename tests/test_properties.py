@@ -6,7 +6,7 @@ from hypothesis.extra.numpy import arrays
 
 from pacnav_onboard.avoidance import avoidance_vector
 from pacnav_onboard.messages import DetectionFrame, OwnState, Scan
-from pacnav_onboard.path_metrics import path_persistence, path_similarity, path_straightness
+from pacnav_onboard.path_metrics import path_persistence, path_similarity, path_steps, path_straightness
 from pacnav_onboard.pipeline import Pipeline
 from pacnav_onboard.settings import OnboardConfig
 from pacnav_onboard.settings_schema import from_mapping
@@ -18,9 +18,9 @@ maybe_missing = st.one_of(coordinate, st.just(float("nan")))
 @settings(max_examples=200, deadline=None)
 @given(arrays(float, st.tuples(st.integers(0, 12), st.integers(2, 9), st.just(2)), elements=maybe_missing))
 def test_metrics_are_finite_and_bounded(samples):
-    gamma = path_persistence(samples, 0.02)
-    sigma = path_similarity(samples, 0.02)
-    straight = path_straightness(samples)
+    gamma = path_persistence(path_steps(samples, 0.02))
+    sigma = path_similarity(path_steps(samples, 0.02))
+    straight = path_straightness(path_steps(samples, 0.02))
     assert np.all(np.isfinite(gamma)) and np.all((gamma >= -1 - 1e-9) & (gamma <= 1 + 1e-9))
     assert np.all(np.isfinite(sigma)) and np.all(np.abs(sigma) <= 1 + 1e-9)
     assert np.all((straight >= 0) & (straight <= 1))

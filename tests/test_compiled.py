@@ -1,0 +1,93 @@
+"""Every compiled kernel gives what its Python original gives (the hardened service runs the originals,
+the simulator the compiled code: DESIGN.md §2, pacnav_onboard/compiled.py)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from pacnav_onboard import avoidance, command, navigation, scan_obstacles, target_selection
+
+
+def points(rng, n, spread=4.0, nan_share=0.1):
+    p = rng.normal(0.0, spread, (n, 2))
+    p[rng.random(n) < nan_share] = np.nan
+    return p
+
+
+def avoidance_args(rng):
+    u = rng.normal(0, 0.6, 2) if rng.random() < 0.8 else np.zeros(2)
+    return (*rng.normal(0, 0.5, 2), points(rng, int(rng.integers(0, 30)), 2.0), *u, 1.0, 1.5, 0.05, 0.05)
+
+
+def close_neighbour_args(rng):
+    return (*rng.normal(0, 1, 2), *rng.normal(0, 0.3, 2), points(rng, int(rng.integers(0, 12))), 1.0, 4.0)
+
+
+def bearing_args(rng):
+    offsets = points(rng, int(rng.integers(0, 12)), nan_share=0.0)
+    offsets[rng.random(len(offsets)) < 0.2] = 0.0          # neighbours on top of the drone
+    return (offsets,)
+
+
+def cluster_args(rng):
+    beams = int(rng.choice([2, 7, 180]))
+    ranges = rng.choice([1.0, 1.05, 1.1, 3.0, 7.9, np.inf, np.nan, -1.0, 0.0], beams)
+    ranges = ranges + rng.normal(0, 0.02, beams)
+    angles = (np.arange(beams) * (2 * np.pi / beams) + np.pi) % (2 * np.pi) - np.pi
+    return angles, ranges, 8.0, float(rng.uniform(-np.pi, np.pi)), 0.3, bool(rng.random() < 0.8)
+
+
+def mask_args(rng):
+    n = int(rng.integers(0, 10))
+    newest, oldest = points(rng, n, nan_share=0.0), points(rng, n, nan_share=0.0)
+    return (rng.uniform(0, 10, n), newest, oldest, rng.integers(0, 6, n).astype(np.int64), 4.0, 3,
+            bool(rng.random() < 0.7), *rng.normal(0, 3, 2), int(rng.integers(-1, max(n, 1))))
+
+
+def score_args(rng):
+    n = int(rng.integers(0, 10))
+    return rng.uniform(-1, 1, n), rng.uniform(-1, 1, (n, n)), rng.random(n) < 0.6
+
+
+def best_args(rng):
+    n = int(rng.integers(0, 10))
+    return np.round(rng.uniform(-1, 1, n), 1), rng.random(n) < 0.6   # rounding makes ties likely
+
+
+KERNELS = [
+    (avoidance._avoidance_sum, avoidance_args),
+    (navigation._scale_towards_close, close_neighbour_args),
+    (command._mean_bearing, bearing_args),
+    (scan_obstacles._cluster_nearest, cluster_args),
+    (target_selection._candidate_mask, mask_args),
+    (target_selection._candidate_scores, score_args),
+    (target_selection._first_best, best_args),
+]
+
+
+def same(a, b) -> bool:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return a.shape == b.shape and np.allclose(a, b, rtol=1e-12, atol=1e-12, equal_nan=True)
+
+
+@pytest.mark.parametrize("kernel, make_args", KERNELS, ids=[k.py_func.__name__ for k, _ in KERNELS])
+def test_compiled_kernel_matches_its_python_original(kernel, make_args):
+    rng = np.random.default_rng(7)
+    for case in range(300):
+        args = make_args(rng)
+        compiled, interpreted = kernel(*args), kernel.py_func(*args)
+        if isinstance(compiled, tuple):
+            assert all(same(c, i) for c, i in zip(compiled, interpreted)), (case, args)
+        else:
+            assert same(compiled, interpreted), (case, args)
+
+
+def test_scan_seam_merges_the_obstacle_split_by_the_first_beam():
+    beams = 8
+    angles = np.arange(beams) * (2 * math.pi / beams)
+    ranges = np.full(beams, np.inf)
+    ranges[[0, 7]] = [1.0, 0.9]   # one trunk straddles the seam between the last and the first beam
+    points = scan_obstacles._cluster_nearest(angles, ranges, 8.0, 0.0, 1.0, True)
+    assert points.shape == (1, 2) and np.allclose(points[0], [0.9 * math.cos(angles[7]), 0.9 * math.sin(angles[7])])
+    assert scan_obstacles._cluster_nearest(angles, ranges, 8.0, 0.0, 1.0, False).shape == (2, 2)
