@@ -18,7 +18,13 @@ import numpy as np
 def frozen_array(value, shape: tuple[int | None, ...], name: str, dtype=np.float64) -> np.ndarray:
     """Return `value` as a read-only array of `shape` (None = any length), or raise naming `name`."""
     array = np.array(value, dtype=dtype, copy=True)
-    if array.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, array.shape)):
+    # a plain loop: values are built for every drone at every tick, and a generator costs more than the copy
+    matches = array.ndim == len(shape)
+    if matches:
+        for expected, actual in zip(shape, array.shape):
+            if expected is not None and expected != actual:
+                matches = False
+    if not matches:
         expected = "(" + ", ".join("n" if s is None else str(s) for s in shape) + ")"
         raise ValueError(f"{name}: expected shape {expected}, got {array.shape}")
     array.flags.writeable = False

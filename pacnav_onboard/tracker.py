@@ -8,7 +8,7 @@ Implements DESIGN.md §5. Per accepted frame:
    position *at the frame's timestamp* (DESIGN.md §3), rotating and flooring its covariance too;
 3. delete tracks not updated for `delete_after_s`, then predict every track to the frame time with a
    constant-velocity Kalman filter (state x, y, z, vx, vy, vz; discrete white-noise acceleration from
-   filterpy), all tracks in one batch (filterpy's `KalmanFilter` equations on stacked arrays);
+   filterpy), all tracks in one call (filterpy's `KalmanFilter` equations, compiled as loops over the tracks);
 4. gate every (track, detection) pair by its squared Mahalanobis distance against the pair's innovation
    covariance S = H P Hᵀ + R, at the chi-square quantile of `gate_probability` with 3 degrees of freedom;
    identities, when present, forbid pairs whose identities differ;
@@ -37,6 +37,7 @@ from filterpy.common import Q_discrete_white_noise
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
+from .compiled import kernel
 from .messages import DetectionFrame, Track
 from .settings import TrackerSettings
 
@@ -51,11 +52,9 @@ MAX_ABS_POSITION_M = 1e9
 #: cost (d² ≤ gate ≈ 16, |ln det S| ≲ 100); such assignments are discarded after the solver.
 _FORBIDDEN_COST = 1e9
 
-# Shared constants, hence read-only: no pairs / no detections, and the 6×6 identity.
+# Shared, hence read-only: no pairs.
 _NO_INDEX = np.zeros(0, dtype=np.intp)
 _NO_INDEX.flags.writeable = False
-_I6 = np.eye(6)
-_I6.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -219,22 +218,11 @@ class Tracker:
             updated[rows] = True
 
         # M-of-N bookkeeping for the tracks that existed before this frame.
-        m, window = self._s.confirm_hits, self._s.confirm_window
-        tracks.hits[:, :-1] = tracks.hits[:, 1:]
-        tracks.hits[:, -1] = updated
-        tracks.frames_seen += 1
-        newly_confirmed = 0
-        tentative = ~tracks.is_confirmed
-        if tentative.any():
-            hits = np.count_nonzero(tracks.hits, axis=1)
-            confirm = tentative & (hits >= m)
-            # A tentative track that can no longer collect M hits in N frames dies.
-            hopeless = tentative & ~confirm & (hits + np.maximum(0, window - tracks.frames_seen) < m)
-            tracks.is_confirmed |= confirm
-            newly_confirmed = int(np.count_nonzero(confirm))
-            if hopeless.any():
-                deleted += int(np.count_nonzero(hopeless))
-                tracks, updated = tracks.select(~hopeless), updated[~hopeless]
+        m = self._s.confirm_hits
+        newly_confirmed, hopeless = _record_hits(tracks.hits, tracks.frames_seen, tracks.is_confirmed, updated, m)
+        if hopeless.any():
+            deleted += int(np.count_nonzero(hopeless))
+            tracks, updated = tracks.select(~hopeless), updated[~hopeless]
 
         born = self._births(z_enu, r_enu, ids, ti, dj, allowed)
         started = int(born.size)
@@ -276,28 +264,16 @@ class Tracker:
         tracks, shown = self._tracks, self._tracks.is_confirmed
         if not shown.any():
             return ()
-        # One batched constant-velocity extrapolation of all confirmed tracks (the same F x, F P Fᵀ + Q
-        # that the filter's predict computes, on copies: boolean indexing copies).
-        x, P = tracks.x[shown], tracks.P[shown]
         lo = -(self._s.max_frame_age_s + self._s.delete_after_s)
         hi = self._s.delete_after_s + self._s.max_frame_age_s
         dt = min(max(now - self._filter_t_s, lo), hi) if math.isfinite(now) else 0.0
-        pos = x[:, :3] + x[:, 3:] * dt
-        # Position block of F P Fᵀ + Q for F = [[I, dt I], [0, I]] and the white-acceleration Q.
-        cov = (P[:, :3, :3] + dt * (P[:, :3, 3:] + P[:, 3:, :3]) + dt**2 * P[:, 3:, 3:]
-               + np.eye(3) * (0.25 * self._accel_var * dt**4))
-        cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
-        vel = x[:, 3:]
-        t_out = np.full(x.shape[0], self._filter_t_s + dt)
-        if not (np.isfinite(pos).all() and np.isfinite(cov).all()):
-            # Cannot happen with finite filters and a clamped horizon; never emit NaN.
-            bad = ~(np.isfinite(pos).all(axis=1) & np.isfinite(cov).all(axis=(1, 2)))
-            pos[bad], cov[bad], t_out[bad] = x[bad, :3], P[bad, :3, :3], self._filter_t_s
+        rows = shown.nonzero()[0]
+        pos, vel, cov, step = _extrapolate(tracks.x, tracks.P, rows, dt, self._accel_var)
         for arr in (pos, vel, cov):
             arr.flags.writeable = False  # shared with the planner and telemetry, like every message
         # Rows are in track-id order already.
-        return tuple(map(Track, tracks.track_id[shown].tolist(), t_out.tolist(), pos, vel, cov,
-                         tracks.identity[shown].tolist(), tracks.last_update_s[shown].tolist()))
+        return tuple(map(Track, tracks.track_id[rows].tolist(), (step + self._filter_t_s).tolist(), pos, vel, cov,
+                         tracks.identity[rows].tolist(), tracks.last_update_s[rows].tolist()))
 
     # ------------------------------------------------------------------ validation
 
@@ -324,39 +300,14 @@ class Tracker:
         positive semi-definite, and no wider than the sensor range (a wider one carries no information
         and would only swamp the sums).
         """
-        rejected = {"nonfinite": 0, "covariance": 0, "range": 0}
-        if z_flu.shape[0] == 0:
-            return np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0, dtype=np.int64), rejected
-        finite = np.isfinite(z_flu).all(axis=1)
-        cov_finite = np.isfinite(cov_flu).all(axis=(1, 2))
-        # A non-finite covariance is rejected whatever its values; an identity in its place keeps the
-        # batched checks below finite.
-        c = cov_flu if cov_finite.all() else np.where(cov_finite[:, None, None], cov_flu, np.eye(3))
-        ct = c.transpose(0, 2, 1)
-        scale = np.abs(c).max(axis=(1, 2))
-        symmetric = np.abs(c - ct).max(axis=(1, 2)) <= 1e-6 * scale + 1e-12
-        with np.errstate(all="ignore"):
-            w, v = np.linalg.eigh(0.5 * (c + ct))
-            rng = np.linalg.norm(np.where(finite[:, None], z_flu, 0.0), axis=1)
-        psd = (w[:, 0] >= -1e-9 * np.maximum(w[:, -1], 0.0) - 1e-15) & (w[:, -1] <= self._max_var)
-        good_cov = cov_finite & symmetric & psd & np.isfinite(w).all(axis=1)
-        in_range = rng <= self._s.max_range_m
-        keep = finite & good_cov & in_range
-        if not keep.all():
-            rejected["nonfinite"] = int(np.count_nonzero(~finite))
-            rejected["covariance"] = int(np.count_nonzero(finite & ~good_cov))
-            rejected["range"] = int(np.count_nonzero(finite & good_cov & ~in_range))
-            z_flu, w, v, ids = z_flu[keep], w[keep], v[keep], ids[keep]
-
-        c, s_ = math.cos(yaw), math.sin(yaw)
-        rot = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
-        z_enu = z_flu @ rot.T + position
-        # Floor the spread in every direction (eigenvalues at min_position_std_m²): an over-confident
-        # sensor, or a zero covariance, must not make the filter trust one detection absolutely, nor
-        # make S singular. Rotating the eigenvectors rotates the covariance: R C Rᵀ = (R V) W (R V)ᵀ.
-        rv = rot @ v
-        r_enu = (rv * np.maximum(w, self._min_var)[:, None, :]) @ rv.transpose(0, 2, 1)
-        r_enu = 0.5 * (r_enu + r_enu.transpose(0, 2, 1))
+        z_enu, r_enu, reason = _accept_and_rotate(
+            np.ascontiguousarray(z_flu), np.ascontiguousarray(cov_flu), position[0], position[1], position[2], yaw,
+            self._s.max_range_m, self._max_var, self._min_var)
+        counts = np.bincount(reason, minlength=4).tolist()
+        rejected = {"nonfinite": counts[_NONFINITE], "covariance": counts[_COVARIANCE], "range": counts[_RANGE]}
+        if counts[_ACCEPTED] != reason.shape[0]:
+            keep = reason == _ACCEPTED
+            z_enu, r_enu, ids = z_enu[keep], r_enu[keep], ids[keep]
         return z_enu, r_enu, ids, rejected
 
     # ------------------------------------------------------------------ filter
@@ -371,6 +322,7 @@ class Tracker:
         F = np.eye(6)
         F[:3, 3:] = np.eye(3) * dt
         Q = Q_discrete_white_noise(2, dt=dt, var=self._accel_var, block_size=3, order_by_dim=False)
+        F, Q = np.ascontiguousarray(F), np.ascontiguousarray(Q)
         if len(self._model_cache) > 64:
             self._model_cache.clear()
         self._model_cache[dt] = (F, Q)
@@ -405,56 +357,18 @@ class Tracker:
 
     def _associate(self, z: np.ndarray, r: np.ndarray, ids: np.ndarray):
         """Gate and assign; returns the assigned track and detection indices (two aligned arrays) and
-        the gate mask (None when there are no tracks or no detections).
-
-        The gate is evaluated exactly only for pairs that pass a cheap necessary test: d² ≥ |ν|²/λmax(S)
-        and λmax(S) ≤ tr(HPHᵀ) + tr(R), so |ν|² > gate · (tr P + tr R) cannot pass. With neighbours metres
-        apart and gates decimetres wide this leaves about one candidate per track, so the 3×3 solves stay
-        O(tracks) while the distance matrix is one vectorised O(tracks × detections) pass.
-        """
+        the gate mask (None when there are no tracks or no detections)."""
         n_t, n_d = len(self._tracks), z.shape[0]
         if n_t == 0 or n_d == 0:
             return _NO_INDEX, _NO_INDEX, None
-        xs = self._tracks.x[:, :3]
-        ps = self._tracks.P[:, :3, :3]
-        ps = 0.5 * (ps + np.swapaxes(ps, 1, 2))
-        tids = self._tracks.identity
-
-        nu = z[None, :, :] - xs[:, None, :]  # (T, D, 3)
-        dist2 = np.einsum("tdk,tdk->td", nu, nu)
-        bound = self._gate_d2 * (ps.trace(axis1=1, axis2=2)[:, None] + r.trace(axis1=1, axis2=2)[None, :])
-        candidate = dist2 <= bound
-        if ids.max() >= 0 and tids.max() >= 0:  # only labelled pairs can be incompatible
-            candidate &= (tids[:, None] < 0) | (ids[None, :] < 0) | (tids[:, None] == ids[None, :])
-        ti, dj = np.nonzero(candidate)
-        allowed = np.zeros((n_t, n_d), dtype=bool)
+        allowed, cost = _gate(self._tracks.x, self._tracks.P, z, r, self._tracks.identity, ids, self._gate_d2)
+        ti, dj = allowed.nonzero()
         if ti.size == 0:
             return _NO_INDEX, _NO_INDEX, allowed
-
-        s = ps[ti] + r[dj]
-        v = nu[ti, dj]
-        with np.errstate(all="ignore"):
-            try:
-                chol = np.linalg.cholesky(s)
-                ok = True
-            except np.linalg.LinAlgError:
-                chol, ok = _cholesky_each(s)  # an identity where S is not positive definite
-            # Whitened innovation: solve L w = ν, d² = |w|², ln det S = 2 Σ ln diag L.
-            w = np.linalg.solve(chol, v[:, :, None])[:, :, 0]
-            d2 = np.einsum("ki,ki->k", w, w)
-            logdet = 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
-        inside = ok & np.isfinite(logdet) & (d2 <= self._gate_d2)  # a NaN d² fails the comparison
-        if not inside.any():
-            return _NO_INDEX, _NO_INDEX, allowed
-        ti, dj = ti[inside], dj[inside]
-        allowed[ti, dj] = True
         # When no track and no detection has a second allowed partner, the allowed pairs are the
         # assignment (every other one would contain a forbidden pair); `ti` is sorted.
         if (ti[1:] != ti[:-1]).all() and np.bincount(dj).max() <= 1:
             return ti, dj, allowed
-        cost = np.full((n_t, n_d), _FORBIDDEN_COST)
-        cost[ti, dj] = d2[inside] + logdet[inside]
-
         # Solve only over the rows and columns that have an allowed pair: a smaller problem, same answer.
         rows, cols = np.unique(ti), np.unique(dj)
         ri, ci = linear_sum_assignment(cost[np.ix_(rows, cols)])
@@ -540,44 +454,268 @@ class Tracker:
         """Last line of defence against NaN: a filter whose state stopped being finite is deleted."""
         # A sum is non-finite when any term is (or when it overflows, which is just as broken).
         with np.errstate(over="ignore", invalid="ignore"):
+            if math.isfinite(self._tracks.x.sum() + self._tracks.P.sum()):
+                return 0
             finite = np.isfinite(self._tracks.x.sum(axis=1) + self._tracks.P.sum(axis=(1, 2)))
-        if finite.all():
-            return 0
         self._tracks = self._tracks.select(finite)
         return int(np.count_nonzero(~finite))
 
 
-# ---------------------------------------------------------------------- batched Kalman filter
+# ---------------------------------------------------------------------- compiled kernels
 #
 # filterpy's `KalmanFilter` filters one target per object, and its per-call overhead (≈ 6 µs predict,
 # 20 µs update) times every neighbour of every drone is what made the swarm tracker too slow for the
-# 20 Hz loop and the Monte Carlo simulator. These are the same equations as filterpy's `predict` and
-# `update` (`KalmanFilter.predict` / `.update`, Joseph form, S inverted with `np.linalg.inv`), written
-# once for a stack of tracks so that a frame costs a few NumPy calls whatever the number of tracks.
-# tests/test_tracker.py checks them against `filterpy.kalman.KalmanFilter` track by track.
+# 20 Hz loop and the Monte Carlo simulator; so did NumPy's per-call overhead on stacks of a few 3×3 and
+# 6×6 matrices. These are filterpy's `predict` and `update` equations (`KalmanFilter.predict` /
+# `.update`, Joseph form), and the gate, written as loops over the tracks and compiled
+# (`compiled.kernel`). tests/test_tracker.py checks them against `filterpy.kalman.KalmanFilter` track
+# by track.
+
+_ACCEPTED, _NONFINITE, _COVARIANCE, _RANGE = 0, 1, 2, 3   # verdicts of `_accept_and_rotate`
 
 
-def _kf_predict(x: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Kalman predict of n tracks at once: x (n, 6), P (n, 6, 6); F and Q (6, 6) shared by all or
-    (n, 6, 6) one per track. Returns F x and F P Fᵀ + Q."""
-    FT = np.ascontiguousarray(np.swapaxes(F, -1, -2))  # contiguous, so that matmul takes its BLAS path
-    return (F @ x[:, :, None])[:, :, 0], F @ P @ FT + Q
+@kernel
+def _accept_and_rotate(z_flu, cov_flu, p_x, p_y, p_z, yaw, max_range_m, max_var, min_var):
+    """Per detection: the verdict (`_ACCEPTED` or the rejection reason), and the position and floored
+    covariance rotated into the local ENU frame (meaningful where accepted).
+
+    A covariance is usable when it is finite, symmetric to rounding, positive semi-definite, and no
+    wider than the sensor range (a wider one carries no information and would only swamp the sums).
+    Its spread is floored in every direction (eigenvalues at `min_var`): an over-confident sensor, or a
+    zero covariance, must not make the filter trust one detection absolutely, nor make S singular."""
+    n = z_flu.shape[0]
+    z_enu = np.empty((n, 3))
+    r_enu = np.empty((n, 3, 3))
+    verdict = np.zeros(n, dtype=np.int64)
+    c, s = math.cos(yaw), math.sin(yaw)
+    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    C = np.empty((3, 3))
+    for k in range(n):
+        z0, z1, z2 = z_flu[k, 0], z_flu[k, 1], z_flu[k, 2]
+        if not (math.isfinite(z0) and math.isfinite(z1) and math.isfinite(z2)):
+            verdict[k] = _NONFINITE
+            continue
+        cov = cov_flu[k]
+        scale, asymmetry, finite = 0.0, 0.0, True
+        for i in range(3):
+            for j in range(3):
+                finite = finite and math.isfinite(cov[i, j])
+                scale = max(scale, abs(cov[i, j]))
+                asymmetry = max(asymmetry, abs(cov[i, j] - cov[j, i]))
+                C[i, j] = 0.5 * (cov[i, j] + cov[j, i])
+        if not finite or asymmetry > 1e-6 * scale + 1e-12:
+            verdict[k] = _COVARIANCE
+            continue
+        # C − min_var·I positive definite: every eigenvalue is above the floor (so C is PSD and the
+        # floor changes nothing), and λmax ≤ tr C. Only otherwise is the eigendecomposition needed.
+        above_floor = _positive_definite(C[0, 0] - min_var, C[1, 0], C[1, 1] - min_var, C[2, 0], C[2, 1],
+                                         C[2, 2] - min_var)
+        if above_floor and C[0, 0] + C[1, 1] + C[2, 2] <= max_var:
+            floored = C
+        else:
+            w, v = np.linalg.eigh(C)
+            if not (np.isfinite(w).all() and w[0] >= -1e-9 * max(w[2], 0.0) - 1e-15 and w[2] <= max_var):
+                verdict[k] = _COVARIANCE
+                continue
+            floored = (v * np.maximum(w, min_var)) @ v.T
+        if math.sqrt(z0 * z0 + z1 * z1 + z2 * z2) > max_range_m:
+            verdict[k] = _RANGE
+            continue
+        z_enu[k, 0] = c * z0 - s * z1 + p_x
+        z_enu[k, 1] = s * z0 + c * z1 + p_y
+        z_enu[k, 2] = z2 + p_z
+        r = rotation @ floored @ rotation.T
+        r_enu[k] = 0.5 * (r + r.T)
+    return z_enu, r_enu, verdict
 
 
-def _kf_update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Kalman update of n tracks at once with position measurements H = [I 0]: x (n, 6), P (n, 6, 6),
-    z (n, 3), R (n, 3, 3). Returns the posterior x and the Joseph-form P = (I-KH) P (I-KH)ᵀ + K R Kᵀ.
+@kernel
+def _positive_definite(a00, a10, a11, a20, a21, a22):
+    """Whether the symmetric 3×3 matrix with this lower triangle has a Cholesky factor."""
+    if not a00 > 0.0:
+        return False
+    l10, l20 = a10 / math.sqrt(a00), a20 / math.sqrt(a00)
+    d11 = a11 - l10 * l10
+    if not d11 > 0.0:
+        return False
+    l21 = (a21 - l20 * l10) / math.sqrt(d11)
+    return a22 - l20 * l20 - l21 * l21 > 0.0
+
+
+@kernel
+def _kf_predict(x, P, F, Q):
+    """Kalman predict of n tracks sharing one step: x (n, 6), P (n, 6, 6), F and Q (6, 6).
+    Returns F x and F P Fᵀ + Q."""
+    n = x.shape[0]
+    x_out = np.zeros((n, 6))
+    P_out = np.empty((n, 6, 6))
+    FP = np.empty((6, 6))
+    for k in range(n):
+        for i in range(6):
+            for j in range(6):
+                x_out[k, i] += F[i, j] * x[k, j]
+                total = 0.0
+                for m in range(6):
+                    total += F[i, m] * P[k, m, j]
+                FP[i, j] = total
+        for i in range(6):
+            for j in range(6):
+                total = 0.0
+                for m in range(6):
+                    total += FP[i, m] * F[j, m]
+                P_out[k, i, j] = total + Q[i, j]
+    return x_out, P_out
+
+
+@kernel
+def _kf_update(x, P, z, R):
+    """Kalman update of n tracks with position measurements H = [I 0]: x (n, 6), P (n, 6, 6), z (n, 3),
+    R (n, 3, 3). Returns the posterior x and the Joseph-form P = (I-KH) P (I-KH)ᵀ + K R Kᵀ.
     Multiplying by H = [I 0] only selects (filterpy's products with its zeros and ones are exact), so H
-    appears as slices."""
-    y = z - x[:, :3]                                        # y = z - H x
-    PHT = P[:, :, :3]                                       # P Hᵀ
-    K = PHT @ np.linalg.inv(PHT[:, :3, :] + R)              # K = P Hᵀ (H P Hᵀ + R)⁻¹
-    x = x + (K @ y[:, :, None])[:, :, 0]
-    I_KH = np.empty(P.shape)
-    I_KH[:] = _I6
-    I_KH[:, :, :3] -= K                                     # I - K H
-    P = I_KH @ P @ np.swapaxes(I_KH, 1, 2) + K @ R @ np.swapaxes(K, 1, 2)
-    return x, P
+    appears as index ranges."""
+    n = x.shape[0]
+    x_out = x.copy()
+    P_out = np.empty((n, 6, 6))
+    K = np.empty((6, 3))
+    I_KH = np.empty((6, 6))
+    A = np.empty((6, 6))
+    KR = np.empty((6, 3))
+    for k in range(n):
+        S_inv = np.linalg.inv(P[k, :3, :3] + R[k])              # (H P Hᵀ + R)⁻¹
+        for i in range(6):                                     # K = P Hᵀ S⁻¹
+            for j in range(3):
+                K[i, j] = P[k, i, 0] * S_inv[0, j] + P[k, i, 1] * S_inv[1, j] + P[k, i, 2] * S_inv[2, j]
+        y0, y1, y2 = z[k, 0] - x[k, 0], z[k, 1] - x[k, 1], z[k, 2] - x[k, 2]   # y = z - H x
+        for i in range(6):
+            x_out[k, i] += K[i, 0] * y0 + K[i, 1] * y1 + K[i, 2] * y2
+            for j in range(6):
+                I_KH[i, j] = (1.0 if i == j else 0.0) - (K[i, j] if j < 3 else 0.0)
+            for j in range(3):
+                KR[i, j] = K[i, 0] * R[k, 0, j] + K[i, 1] * R[k, 1, j] + K[i, 2] * R[k, 2, j]
+        for i in range(6):
+            for j in range(6):
+                total = 0.0
+                for m in range(6):
+                    total += I_KH[i, m] * P[k, m, j]
+                A[i, j] = total
+        for i in range(6):
+            for j in range(6):
+                total = KR[i, 0] * K[j, 0] + KR[i, 1] * K[j, 1] + KR[i, 2] * K[j, 2]
+                for m in range(6):
+                    total += A[i, m] * I_KH[j, m]
+                P_out[k, i, j] = total
+    return x_out, P_out
+
+
+@kernel
+def _record_hits(hits, frames_seen, is_confirmed, updated, confirm_hits):
+    """M-of-N bookkeeping, in place, for one processed frame: shift each track's hit window and record
+    whether it was updated; confirm a tentative track with M hits among its last N frames. Returns the
+    number confirmed and the tentative tracks that can no longer collect M hits in N frames."""
+    n, window = hits.shape
+    hopeless = np.zeros(n, dtype=np.bool_)
+    confirmed = 0
+    for k in range(n):
+        count = 0
+        for j in range(window - 1):
+            hits[k, j] = hits[k, j + 1]
+            count += hits[k, j]
+        hits[k, window - 1] = updated[k]
+        count += updated[k]
+        frames_seen[k] += 1
+        if is_confirmed[k]:
+            continue
+        if count >= confirm_hits:
+            is_confirmed[k] = True
+            confirmed += 1
+        elif count + max(0, window - frames_seen[k]) < confirm_hits:
+            hopeless[k] = True
+    return confirmed, hopeless
+
+
+@kernel
+def _extrapolate(x, P, rows, dt, accel_var):
+    """Positions, velocities and position covariances of the tracks at `rows` predicted by `dt`: the
+    position rows of F x and F P Fᵀ + Q for F = [[I, dt I], [0, I]] and the white-acceleration Q, and
+    per track the step actually taken (0 where the prediction is not finite, which cannot happen with
+    finite filters and a bounded step: then the track is shown as it is)."""
+    m = rows.shape[0]
+    position = np.empty((m, 3))
+    velocity = np.empty((m, 3))
+    covariance = np.empty((m, 3, 3))
+    step = np.full(m, dt)
+    q = 0.25 * accel_var * dt**4
+    for r in range(m):
+        k = rows[r]
+        finite = True
+        for i in range(3):
+            position[r, i] = x[k, i] + x[k, 3 + i] * dt
+            velocity[r, i] = x[k, 3 + i]
+            finite = finite and math.isfinite(position[r, i])
+            for j in range(3):
+                covariance[r, i, j] = (P[k, i, j] + dt * (P[k, i, 3 + j] + P[k, 3 + i, j]) + dt * dt * P[k, 3 + i, 3 + j]
+                                       + (q if i == j else 0.0))
+        for i in range(3):
+            for j in range(3):
+                finite = finite and math.isfinite(covariance[r, i, j])
+                if j > i:
+                    symmetric = 0.5 * (covariance[r, i, j] + covariance[r, j, i])
+                    covariance[r, i, j] = covariance[r, j, i] = symmetric
+        if not finite:
+            position[r] = x[k, :3]
+            covariance[r] = P[k, :3, :3]
+            step[r] = 0.0
+    return position, velocity, covariance, step
+
+
+@kernel
+def _gate(x, P, z, R, track_ids, detection_ids, gate_d2):
+    """The gate mask (tracks × detections) and the assignment cost of every pair.
+
+    A pair is allowed when its identities do not differ and its squared Mahalanobis distance d² = νᵀ
+    S⁻¹ ν, S = H P Hᵀ + R, is within the gate; its cost is d² + ln det S, the pair's negative
+    log-likelihood up to a constant (so a vague track does not win a detection from a sharp one just
+    because its d² is small); forbidden pairs cost `_FORBIDDEN_COST`. A cheap necessary test comes
+    first: d² ≥ |ν|²/λmax(S) and λmax(S) ≤ tr S, so |ν|² > gate · tr S cannot pass. S is factorised by
+    hand (3×3 Cholesky); one that is not positive definite gates nothing."""
+    n_t, n_d = x.shape[0], z.shape[0]
+    allowed = np.zeros((n_t, n_d), dtype=np.bool_)
+    cost = np.full((n_t, n_d), _FORBIDDEN_COST)
+    S = np.empty((3, 3))
+    for t in range(n_t):
+        for d in range(n_d):
+            if track_ids[t] >= 0 and detection_ids[d] >= 0 and track_ids[t] != detection_ids[d]:
+                continue
+            nu0, nu1, nu2 = z[d, 0] - x[t, 0], z[d, 1] - x[t, 1], z[d, 2] - x[t, 2]
+            for i in range(3):
+                for j in range(3):
+                    S[i, j] = 0.5 * (P[t, i, j] + P[t, j, i]) + R[d, i, j]
+            if not nu0 * nu0 + nu1 * nu1 + nu2 * nu2 <= gate_d2 * (S[0, 0] + S[1, 1] + S[2, 2]):
+                continue
+            l00 = S[0, 0]
+            if not l00 > 0.0:
+                continue
+            l00 = math.sqrt(l00)
+            l10, l20 = S[1, 0] / l00, S[2, 0] / l00
+            l11 = S[1, 1] - l10 * l10
+            if not l11 > 0.0:
+                continue
+            l11 = math.sqrt(l11)
+            l21 = (S[2, 1] - l20 * l10) / l11
+            l22 = S[2, 2] - l20 * l20 - l21 * l21
+            if not l22 > 0.0:
+                continue
+            l22 = math.sqrt(l22)
+            # whitened innovation: solve L w = ν; d² = |w|², ln det S = 2 Σ ln diag L
+            w0 = nu0 / l00
+            w1 = (nu1 - l10 * w0) / l11
+            w2 = (nu2 - l20 * w0 - l21 * w1) / l22
+            d2 = w0 * w0 + w1 * w1 + w2 * w2
+            logdet = 2.0 * (math.log(l00) + math.log(l11) + math.log(l22))
+            if d2 <= gate_d2 and math.isfinite(logdet):   # a NaN d² fails the comparison
+                allowed[t, d] = True
+                cost[t, d] = d2 + logdet
+    return allowed, cost
 
 
 # ---------------------------------------------------------------------- helpers
@@ -597,7 +735,7 @@ def _as_pose(position, yaw):
         y = float(yaw)
     except (TypeError, ValueError, OverflowError):
         return None, None
-    if not (np.isfinite(p).all() and math.isfinite(y)) or np.abs(p).max() > MAX_ABS_POSITION_M:
+    if not all(math.isfinite(v) and abs(v) <= MAX_ABS_POSITION_M for v in p.tolist()) or not math.isfinite(y):
         return None, None
     return p, y
 
@@ -615,19 +753,6 @@ def _as_arrays(frame):
     except (TypeError, ValueError, OverflowError, AttributeError):
         return None
     return z, c, ids
-
-
-def _cholesky_each(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-matrix Cholesky for the rare batch in which one S is not positive definite."""
-    chol = np.tile(np.eye(3), (s.shape[0], 1, 1))
-    ok = np.zeros(s.shape[0], dtype=bool)
-    for k in range(s.shape[0]):
-        try:
-            chol[k] = np.linalg.cholesky(s[k])
-            ok[k] = True
-        except np.linalg.LinAlgError:
-            pass
-    return chol, ok
 
 
 def _solve_each(s: np.ndarray, v: np.ndarray) -> np.ndarray:

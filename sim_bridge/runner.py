@@ -104,33 +104,34 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
     times = np.arange(ticks + 1) * dt
     trajectory = np.empty((ticks + 1, n, 2))
     trajectory[0] = fleet.positions_world_m[:, :2]
-    switches = np.zeros(n, dtype=np.int64)
-    commands, yaw_commands = np.zeros((n, 3)), np.zeros(n)
+    switches = [0] * n
     detection_clock = sensors.SensorClock(scenario.sensors.detections.rate_hz)
     lidar_clock = sensors.SensorClock(scenario.sensors.lidar.rate_hz)
     no_frames: list[DetectionFrame] = []
-    frames: list[list[DetectionFrame]] = [no_frames] * n
+    no_detections = [no_frames] * n
+    frames: list[list[DetectionFrame]] = no_detections
     scans: list[Scan | None] = [None] * n
     goal, radius = world.goal_m, scenario.arrival_radius_m
+    forest, detection_spec, lidar_spec = world.forest, scenario.sensors.detections, scenario.sensors.lidar
+    body_radius = scenario.swarm.body_radius_m
 
     last = ticks
-    for k in range(ticks):
-        t = float(times[k])
+    for k, t in enumerate(times[:-1].tolist()):
         positions, yaws = fleet.positions_world_m, fleet.yaws_rad
         if detection_clock.due(t):
-            frames = [[f] for f in sensors.detect(world.forest, positions, yaws, scenario.sensors.detections,
-                                                  t, detect_rng)]
+            frames = [[f] for f in sensors.detect(forest, positions, yaws, detection_spec, t, detect_rng)]
         if lidar_clock.due(t):
             # The pipeline keeps using a scan until a newer one arrives, as the service hands it over.
-            scans = sensors.scan(world.forest, positions, yaws, scenario.swarm.body_radius_m,
-                                 scenario.sensors.lidar, t, lidar_rng)
-        local = fleet.local_positions_enu_m()
-        for i, pipeline in enumerate(pipelines):
-            out = pipeline.step(OwnState(t, local[i], fleet.velocities_world_m_s[i], yaws[i]), frames[i], scans[i], t)
-            commands[i] = out.command.velocity_enu_m_s
-            yaw_commands[i] = out.command.yaw_rad
+            scans = sensors.scan(forest, positions, yaws, body_radius, lidar_spec, t, lidar_rng)
+        commands, yaw_commands = [], []   # the pipelines' commands, made one (N, 3) array by step_fleet
+        states = zip(fleet.local_positions_enu_m(), fleet.velocities_world_m_s, yaws.tolist())
+        for i, (pipeline, (local, velocity, yaw), own_frames, scan) in enumerate(
+                zip(pipelines, states, frames, scans)):
+            out = pipeline.step(OwnState(t, local, velocity, yaw), own_frames, scan, t)
+            commands.append(out.command.velocity_enu_m_s)
+            yaw_commands.append(out.command.yaw_rad)
             switches[i] += out.diagnostics.target_switched
-        frames = [no_frames] * n
+        frames = no_detections
         fleet = step_fleet(fleet, commands, yaw_commands, dt, params, odometry_rng)
         trajectory[k + 1] = fleet.positions_world_m[:, :2]
         if np.all(np.sum((trajectory[k + 1] - goal) ** 2, axis=1) <= radius * radius):
@@ -141,7 +142,7 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
     outcome = analyse_run(times, trajectory, world.forest, goal, radius, scenario.swarm.body_radius_m,
                           scenario.run.timeout_s)
     return RunResult(scenario.name, controller, seed, world, radius, scenario.swarm.body_radius_m, times,
-                     trajectory, switches, outcome, time.perf_counter() - started)
+                     trajectory, np.array(switches, dtype=np.int64), outcome, time.perf_counter() - started)
 
 
 def run_summary(seed: int, scenario: Scenario, controller: str | None = None,

@@ -10,12 +10,10 @@ report them; no ground truth beyond what a sensor would measure reaches the pipe
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import numpy as np
-from scipy.spatial import cKDTree
-
+from pacnav_onboard.compiled import kernel
 from pacnav_onboard.messages import DetectionFrame, Scan
 
 from .scenario import DetectionSpec, LidarSpec
@@ -35,47 +33,53 @@ def world_to_body(vectors_world: np.ndarray, yaw_rad: np.ndarray) -> np.ndarray:
     return np.stack([c * x + s * y, -s * x + c * y, vectors_world[..., 2]], axis=-1)
 
 
-def _flatten(lists: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:
-    """Ragged neighbour lists as (row, item) index arrays, without a Python loop over rows."""
-    counts = np.fromiter(map(len, lists), dtype=np.intp, count=len(lists))
-    items = np.fromiter(itertools.chain.from_iterable(lists), dtype=np.intp, count=int(counts.sum()))
-    return np.repeat(np.arange(len(lists)), counts), items
-
-
-def segment_blocked(forest: Forest, a_m: np.ndarray, b_m: np.ndarray) -> np.ndarray:
-    """For each segment a[k]→b[k] (horizontal), whether any trunk intersects it."""
-    a, b = np.asarray(a_m, dtype=float)[:, :2], np.asarray(b_m, dtype=float)[:, :2]
-    blocked = np.zeros(len(a), dtype=bool)
-    if len(forest) == 0 or len(a) == 0:
-        return blocked
-    half = 0.5 * np.linalg.norm(b - a, axis=1)
-    seg, tree = _flatten(forest.trees_within(0.5 * (a + b), half))
-    if len(seg) == 0:
-        return blocked
-    ab = b[seg] - a[seg]
-    ac = forest.centers_m[tree] - a[seg]
-    u = np.clip(np.einsum("ij,ij->i", ac, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
-    gap = np.linalg.norm(ac - u[:, None] * ab, axis=1)
-    np.logical_or.at(blocked, seg[gap < forest.radii_m[tree]], True)
-    return blocked
-
-
 def visible_pairs(forest: Forest, positions_world_m: np.ndarray, yaws_rad: np.ndarray,
                   spec: DetectionSpec) -> np.ndarray:
     """Directed (observer, target) pairs in range, inside the observer's field of view and, with
     occlusion on, with a clear line of sight; sorted by observer then target."""
-    positions = np.asarray(positions_world_m, dtype=float)
-    if len(positions) < 2:
-        return np.empty((0, 2), dtype=np.intp)
-    pairs = cKDTree(positions).query_pairs(spec.range_m, output_type="ndarray")
-    if len(pairs) and spec.occlusion:
-        pairs = pairs[~segment_blocked(forest, positions[pairs[:, 0]], positions[pairs[:, 1]])]
-    directed = np.vstack([pairs, pairs[:, ::-1]]).reshape(-1, 2)
+    positions = np.ascontiguousarray(positions_world_m, dtype=float).reshape(-1, 3)
+    visible = _mutual_visibility(positions, forest.centers_m, forest.radii_m, float(spec.range_m),
+                                 bool(spec.occlusion))
+    directed = np.argwhere(visible)          # row-major: sorted by observer, then target
     if spec.fov_deg < 360.0 and len(directed):
         rel = positions[directed[:, 1]] - positions[directed[:, 0]]
         bearing = wrap_angle(np.arctan2(rel[:, 1], rel[:, 0]) - yaws_rad[directed[:, 0]])
         directed = directed[np.abs(bearing) <= np.radians(spec.fov_deg) / 2]
-    return directed[np.lexsort((directed[:, 1], directed[:, 0]))]
+    return directed
+
+
+@kernel
+def _mutual_visibility(positions, centers, radii, range_m, occlusion):
+    """(n, n) symmetric mask of the drone pairs within `range_m` (3-D) whose horizontal line of sight
+    no trunk crosses (when `occlusion`). All pairs against all trunks: a few thousand tests a frame for
+    tens of drones in tens of trunks' reach, cheaper compiled than any spatial index's queries."""
+    n = positions.shape[0]
+    visible = np.zeros((n, n), dtype=np.bool_)
+    for i in range(n):
+        for j in range(i + 1, n):
+            d_x = positions[j, 0] - positions[i, 0]
+            d_y = positions[j, 1] - positions[i, 1]
+            d_z = positions[j, 2] - positions[i, 2]
+            if d_x * d_x + d_y * d_y + d_z * d_z > range_m * range_m:
+                continue
+            if occlusion and _segment_blocked(positions[i, 0], positions[i, 1], d_x, d_y, centers, radii):
+                continue
+            visible[i, j] = visible[j, i] = True
+    return visible
+
+
+@kernel
+def _segment_blocked(a_x, a_y, ab_x, ab_y, centers, radii):
+    """Whether a trunk crosses the segment from (a_x, a_y) along (ab_x, ab_y): the closest point of the
+    segment to a centre lies inside that trunk."""
+    length2 = max(ab_x * ab_x + ab_y * ab_y, 1e-12)
+    for k in range(centers.shape[0]):
+        ac_x, ac_y = centers[k, 0] - a_x, centers[k, 1] - a_y
+        u = min(max((ac_x * ab_x + ac_y * ab_y) / length2, 0.0), 1.0)
+        gap_x, gap_y = ac_x - u * ab_x, ac_y - u * ab_y
+        if gap_x * gap_x + gap_y * gap_y < radii[k] * radii[k]:
+            return True
+    return False
 
 
 def detect(forest: Forest, positions_world_m: np.ndarray, yaws_rad: np.ndarray, spec: DetectionSpec,
@@ -119,55 +123,69 @@ def beam_angles_rad(beams: int) -> np.ndarray:
 
 
 def cast_rays(origins_m: np.ndarray, yaws_rad: np.ndarray, beams: int, centers_m: np.ndarray,
-              radii_m: np.ndarray, owner: np.ndarray) -> np.ndarray:
-    """Ranges (N, beams) from each origin along its body-frame beams to the nearest of the circles
-    (P, 2)/(P,), circle k seen only by origin `owner[k]`; inf for no return, 0 from inside a circle.
+              radii_m: np.ndarray, body_radius_m: float) -> np.ndarray:
+    """Ranges (N, beams) from each origin along its body-frame beams to the nearest trunk (circles
+    `centers_m`/`radii_m`) or other drone (a circle of `body_radius_m` about each other origin); inf for
+    no return, 0 from inside a circle."""
+    origins = np.ascontiguousarray(origins_m, dtype=float)[:, :2].copy()
+    return _cast_rays(origins, np.ascontiguousarray(yaws_rad, dtype=float), int(beams),
+                      np.ascontiguousarray(centers_m, dtype=float).reshape(-1, 2),
+                      np.ascontiguousarray(radii_m, dtype=float).reshape(-1), float(body_radius_m))
 
-    Only the few beams inside the angle a circle subtends, ±asin(r/D) about its bearing, are intersected:
-    along = f·d, t = along − √(r² − (|f|² − along²)) with f the vector to the centre and d the beam."""
-    n = len(origins_m)
-    ranges = np.full(n * beams, np.inf)
-    if len(owner) == 0:
-        return ranges.reshape(n, beams)
-    step = 2 * np.pi / beams
-    f = centers_m - origins_m[owner]
-    dist2 = np.einsum("pj,pj->p", f, f)
-    inside = dist2 <= radii_m**2
-    half = np.where(inside, np.pi, np.arcsin(np.minimum(radii_m / np.sqrt(np.maximum(dist2, 1e-18)), 1.0)))
-    bearing = np.arctan2(f[:, 1], f[:, 0]) - yaws_rad[owner]
-    lo = np.ceil((bearing - half) / step).astype(np.intp)
-    count = np.maximum(np.floor((bearing + half) / step).astype(np.intp) - lo + 1, 0)
-    count = np.where(inside, beams, np.minimum(count, beams))
-    circle = np.repeat(np.arange(len(owner)), count)
-    beam = (lo[circle] + np.arange(len(circle)) - np.repeat(np.cumsum(count) - count, count)) % beams
-    angle = yaws_rad[owner[circle]] + beam * step
-    along = f[circle, 0] * np.cos(angle) + f[circle, 1] * np.sin(angle)
-    chord2 = radii_m[circle] ** 2 - (dist2[circle] - along**2)
-    t = np.where(inside[circle], 0.0, along - np.sqrt(np.maximum(chord2, 0.0)))
-    t = np.where((chord2 >= 0) & (t >= 0), t, np.inf)   # edge beams can graze past; circles behind miss
-    np.minimum.at(ranges, owner[circle] * beams + beam, t)
-    return ranges.reshape(n, beams)
+
+@kernel
+def _cast_rays(origins, yaws, beams, centers, radii, body_radius_m):
+    ranges = np.full((origins.shape[0], beams), np.inf)
+    for i in range(origins.shape[0]):
+        for k in range(centers.shape[0]):
+            _cast_circle(ranges[i], origins[i, 0], origins[i, 1], yaws[i], centers[k, 0], centers[k, 1], radii[k])
+        for j in range(origins.shape[0]):
+            if j != i:
+                _cast_circle(ranges[i], origins[i, 0], origins[i, 1], yaws[i], origins[j, 0], origins[j, 1],
+                             body_radius_m)
+    return ranges
+
+
+@kernel
+def _cast_circle(ranges, o_x, o_y, yaw, c_x, c_y, radius):
+    """Lower `ranges` (one scan) where its beams hit the circle. Only the beams inside the angle the
+    circle subtends, ±asin(r/D) about its bearing, are intersected: along = f·d, t = along −
+    √(r² − (|f|² − along²)) with f the vector to the centre and d the beam."""
+    beams = ranges.shape[0]
+    step = 2.0 * math.pi / beams
+    f_x, f_y = c_x - o_x, c_y - o_y
+    distance2 = f_x * f_x + f_y * f_y
+    if distance2 <= radius * radius:          # inside the circle: every beam returns 0
+        for b in range(beams):
+            ranges[b] = 0.0
+        return
+    half = math.asin(min(radius / math.sqrt(distance2), 1.0))
+    bearing = math.atan2(f_y, f_x) - yaw
+    first = int(math.ceil((bearing - half) / step))
+    count = min(max(int(math.floor((bearing + half) / step)) - first + 1, 0), beams)
+    for b in range(first, first + count):
+        beam = b % beams
+        angle = yaw + beam * step
+        along = f_x * math.cos(angle) + f_y * math.sin(angle)
+        chord2 = radius * radius - (distance2 - along * along)
+        if chord2 < 0.0:                      # edge beams can graze past
+            continue
+        t = along - math.sqrt(chord2)
+        if t >= 0.0 and t < ranges[beam]:
+            ranges[beam] = t
 
 
 def scan(forest: Forest, positions_world_m: np.ndarray, yaws_rad: np.ndarray, body_radius_m: float,
          spec: LidarSpec, t_s: float, rng: np.random.Generator) -> list[Scan]:
     """One 360° scan per drone, ray cast against the trunks and the other drones' bodies (circles of
-    `body_radius_m`) within range; returns get Gaussian range noise, beams without a return are inf."""
-    positions = np.asarray(positions_world_m, dtype=float)[:, :2]
-    yaws = np.asarray(yaws_rad, dtype=float)
-    n = len(positions)
-    tree_owner, trees = _flatten(forest.trees_within(positions, spec.range_m))
-    drones = cKDTree(positions).query_pairs(spec.range_m + body_radius_m, output_type="ndarray")
-    drones = np.vstack([drones, drones[:, ::-1]]).reshape(-1, 2)
-    owner = np.concatenate([tree_owner, drones[:, 0]])
-    centers = np.vstack([forest.centers_m[trees].reshape(-1, 2), positions[drones[:, 1]]])
-    radii = np.concatenate([forest.radii_m[trees], np.full(len(drones), body_radius_m)])
-    ranges = cast_rays(positions, yaws, spec.beams, centers, radii, owner)
+    `body_radius_m`); returns get Gaussian range noise, beams without a return or beyond range are inf."""
+    positions = np.asarray(positions_world_m, dtype=float)
+    ranges = cast_rays(positions, yaws_rad, spec.beams, forest.centers_m, forest.radii_m, body_radius_m)
     returns = np.isfinite(ranges)
     ranges[returns] = np.maximum(ranges[returns] + rng.normal(0.0, spec.noise_m, int(returns.sum())), 0.0)
     ranges[ranges > spec.range_m] = np.inf
     angles = beam_angles_rad(spec.beams)
-    return [Scan(t_s, angles, ranges[i], spec.range_m) for i in range(n)]
+    return [Scan(t_s, angles, ranges[i], spec.range_m) for i in range(len(positions))]
 
 
 class SensorClock:

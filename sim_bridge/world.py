@@ -42,14 +42,6 @@ class Forest:
     def max_radius_m(self) -> float:
         return float(self.radii_m.max()) if len(self) else 0.0
 
-    def trees_within(self, points_m: np.ndarray, distance_m) -> list[list[int]]:
-        """For each point, the trees whose trunk surface may lie within `distance_m` (a scalar or one per
-        point) of it, i.e. centre within distance + the largest radius: a superset for exact geometry."""
-        points = np.asarray(points_m, dtype=float).reshape(-1, 2)
-        if len(self) == 0:
-            return [[] for _ in range(len(points))]
-        return list(self.kdtree.query_ball_point(points, np.asarray(distance_m) + self.max_radius_m))
-
     def clearance_m(self, points_m) -> np.ndarray:
         """Distance from each point to the nearest trunk surface (negative inside a trunk; inf without trees).
 

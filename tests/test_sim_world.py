@@ -72,7 +72,6 @@ def test_clearance_is_to_the_nearest_surface_even_when_a_thicker_trunk_is_farthe
     assert np.allclose(forest.clearance_m(points), brute)
 
 
-def test_empty_forest_has_infinite_clearance_and_no_neighbours():
+def test_empty_forest_has_infinite_clearance():
     forest = Forest.from_trees((10, 10), np.zeros((0, 2)), np.zeros(0))
     assert np.all(np.isinf(forest.clearance_m([[1, 1], [2, 2]])))
-    assert forest.trees_within(np.zeros((2, 2)), 5.0) == [[], []]

@@ -532,13 +532,13 @@ def test_batched_predict_equals_filterpy_for_every_track(seed):
     dts = rng.uniform(-0.6, 1.2, n)  # a different step per track, backwards included
     F = np.array([tracker._model(dt)[0] for dt in dts])
     Q = np.array([tracker._model(dt)[1] for dt in dts])
-    x_one, P_one = _kf_predict(x, P, F, Q)
     x_shared, P_shared = _kf_predict(x, P, F[0], Q[0])  # one step for all, as in a frame
     for k in range(n):
+        x_one, P_one = _kf_predict(x[k:k + 1], P[k:k + 1], F[k], Q[k])
         kf = filterpy_kf(x[k], P[k])
         kf.predict(F=F[k], Q=Q[k])
-        np.testing.assert_allclose(x_one[k], kf.x[:, 0], rtol=1e-12, atol=1e-10)
-        np.testing.assert_allclose(P_one[k], kf.P, rtol=1e-12, atol=1e-10)
+        np.testing.assert_allclose(x_one[0], kf.x[:, 0], rtol=1e-12, atol=1e-10)
+        np.testing.assert_allclose(P_one[0], kf.P, rtol=1e-12, atol=1e-10)
         kf = filterpy_kf(x[k], P[k])
         kf.predict(F=F[0], Q=Q[0])
         np.testing.assert_allclose(x_shared[k], kf.x[:, 0], rtol=1e-12, atol=1e-10)
