@@ -17,7 +17,7 @@ import numpy as np
 
 def frozen_array(value, shape: tuple[int | None, ...], name: str, dtype=np.float64) -> np.ndarray:
     """Return `value` as a read-only array of `shape` (None = any length), or raise naming `name`."""
-    array = np.array(value, dtype=dtype, copy=True)
+    array = np.array(value, dtype=dtype, copy=True, order="C")   # C order: one layout for the kernels
     # a plain loop: values are built for every drone at every tick, and a generator costs more than the copy
     matches = array.ndim == len(shape)
     if matches:

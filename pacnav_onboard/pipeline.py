@@ -7,6 +7,7 @@ no clock, no I/O, no logging. Staleness failsafes are the service's job, since o
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
@@ -120,3 +121,27 @@ class Pipeline:
                         candidate_scores=decision.candidate_scores, track_count=len(tracks),
                         obstacle_count=len(scan_points), navigation_enu_m_s=decision.navigation_enu_m_s,
                         avoidance_enu_m_s=c, tracks=tracks, rejected_detections=rejected))
+
+
+def warm_up(config: OnboardConfig, seconds_s: float = 6.0) -> int:
+    """Fly two throw-away pipelines, one informed and one not, alongside a synthetic formation of
+    neighbours for `seconds_s` of synthetic time, so that every compiled kernel is compiled (or loaded
+    from its on-disk cache) for the argument types the pipeline passes it before a control loop relies
+    on it: a first compilation takes seconds. Returns the number of ticks flown."""
+    dt = 1.0 / config.planner.rate_hz
+    formation_m = np.array([[5.0, 0.0, 0.0], [5.0, 5.0, 0.0], [0.0, 5.0, 0.0], [-5.0, 3.0, 0.0], [8.0, -2.0, 0.0]])
+    velocity = np.array([0.8, 0.0, 0.0])
+    angles = np.linspace(-np.pi, np.pi, 180, endpoint=False)
+    ranges = np.where(np.abs(angles) < 0.1, 3.0, np.inf)          # one trunk ahead
+    goal = dataclasses.replace(config.mission, goal_enu_m=(50.0, 0.0))
+    no_goal = dataclasses.replace(config.mission, goal_enu_m=None)
+    pipelines = [Pipeline(dataclasses.replace(config, mission=mission)) for mission in (goal, no_goal)]
+    ticks = int(seconds_s / dt)
+    for k in range(ticks):
+        t = k * dt
+        own = OwnState(t, velocity * t + [0.0, 0.0, config.planner.altitude_m], velocity, 0.0)
+        frames = [DetectionFrame.isotropic(t, formation_m, 0.05)] if k % 2 == 0 else []
+        scan = Scan(t, angles, ranges, 8.0) if k % 2 == 0 else None
+        for pipeline in pipelines:
+            pipeline.step(own, frames, scan, t)
+    return ticks

@@ -27,6 +27,7 @@ import math
 import os
 import signal
 import sys
+import time
 from typing import Any
 
 from drivers.autopilot import AutopilotLink, AutopilotStatus, Mode
@@ -36,7 +37,7 @@ from drivers.sensor_source import Channel, SensorSource, TelemetrySink
 from . import supervisor as sv
 from .clock import Clock, SystemClock
 from .messages import DetectionFrame, Scan, VelocityCommand
-from .pipeline import Pipeline, PipelineOutput
+from .pipeline import Pipeline, PipelineOutput, warm_up
 from .sd_notify import Notifier
 from .settings import OnboardConfig
 
@@ -466,6 +467,11 @@ def configure_logging(level: int = logging.INFO) -> None:
 def run(config: OnboardConfig) -> int:
     """Entry point of `pacnav-onboard --config FILE`."""
     configure_logging()
+    started = time.monotonic()
+    # Before anything opens: a kernel compiled on the first control tick would stall it for seconds.
+    ticks = warm_up(config)
+    log.info("pipeline warmed up: %d ticks in %.1f s (first start compiles, later ones load the cache)",
+             ticks, time.monotonic() - started)
     try:
         return asyncio.run(run_service(config))
     except Exception as exc:  # opening or closing a backend failed: say so in one line, let systemd retry

@@ -91,3 +91,25 @@ def test_scan_seam_merges_the_obstacle_split_by_the_first_beam():
     points = scan_obstacles._cluster_nearest(angles, ranges, 8.0, 0.0, 1.0, True)
     assert points.shape == (1, 2) and np.allclose(points[0], [0.9 * math.cos(angles[7]), 0.9 * math.sin(angles[7])])
     assert scan_obstacles._cluster_nearest(angles, ranges, 8.0, 0.0, 1.0, False).shape == (2, 2)
+
+
+def test_warm_up_leaves_nothing_to_compile_in_flight():
+    """The service warms the pipeline up before its control loop: afterwards a simulated flight (every
+    code path of a real one: frames, scans, confirmation, target choice, avoidance) must not compile
+    any kernel of the pipeline for a new argument type, which would stall a tick for seconds."""
+    from pathlib import Path
+
+    from pacnav_onboard.compiled import KERNELS
+    from pacnav_onboard.pipeline import warm_up
+    from pacnav_onboard.settings import OnboardConfig
+    from sim_bridge.runner import run_episode
+    from sim_bridge.scenario import load_scenario
+
+    warm_up(OnboardConfig())
+    pipeline_kernels = [k for k in KERNELS if k.py_func.__module__.startswith("pacnav_onboard")]
+    before = {k: set(k.signatures) for k in pipeline_kernels}
+    scenario = load_scenario(Path(__file__).resolve().parents[1] / "config" / "scenarios" / "small.toml")
+    result = run_episode(scenario, 3)
+    assert result.sim_time_s > 10.0
+    new = {k.py_func.__name__: set(k.signatures) - before[k] for k in pipeline_kernels if set(k.signatures) - before[k]}
+    assert not new, f"compiled in flight: {new}"
