@@ -44,7 +44,7 @@ def free_endpoint() -> str:
 def child(endpoint: str, seconds: float, out_path: str) -> int:
     from drivers.fake_autopilot import FakeAutopilot
     from pacnav_onboard.clock import SystemClock
-    from pacnav_onboard.pipeline import Pipeline
+    from pacnav_onboard.pipeline import Pipeline, warm_up
     from pacnav_onboard.service import configure_logging, run_service
     from pacnav_onboard.settings import MissionSettings, OnboardConfig, ServiceSettings, ZenohSettings
 
@@ -89,6 +89,7 @@ def child(endpoint: str, seconds: float, out_path: str) -> int:
         os.kill(os.getpid(), signal.SIGTERM)
 
     configure_logging()
+    warm_up(config)   # as `pacnav-onboard` does before its control loop
     threading.Thread(target=measure, daemon=True).start()
     pipeline = TimedPipeline(config)
     code = asyncio_run(run_service(config, autopilot=autopilot, pipeline=pipeline))

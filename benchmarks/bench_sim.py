@@ -1,8 +1,9 @@
 """Real-time factor of the in-process simulator on the `forest` scenario against the swarm size, on one core.
 
 Each episode is a whole `run_episode` call (world generation, every drone's pipeline, sensors, dynamics and
-the metrics afterwards) timed from outside; the 10-drone episodes run to their end (arrival or timeout),
-larger swarms are cut at `--max-sim-s` of simulated time. Also reports the share of the wall time spent
+the metrics afterwards) timed from outside, after one short episode that loads the compiled kernels; the
+10-drone episodes run to their end (arrival or timeout), larger swarms are cut at `--max-sim-s` of
+simulated time. Also reports the share of the wall time spent
 inside the drones' pipelines, the rest being the simulator (sensors, dynamics, bookkeeping).
 
     .venv/bin/python benchmarks/bench_sim.py [--episodes K] [--counts 10 30 100] [--max-sim-s S]
@@ -60,6 +61,11 @@ def main() -> None:
     args = parser.parse_args()
     runner.Pipeline = TimedPipeline
     base = load_scenario(FOREST)
+    # The compiled kernels load from their on-disk cache (or compile, on a machine's very first run) on
+    # first use in a process: a one-off cost, reported apart from the episodes.
+    started = time.perf_counter()
+    runner.run_episode(dataclasses.replace(base, run=dataclasses.replace(base.run, timeout_s=3.0)), args.seed)
+    print(f"kernels ready after {time.perf_counter() - started:.1f} s (a 3 s episode, once per process)")
 
     print(f"forest scenario, {args.episodes} episodes per size, seeds {args.seed}..{args.seed + args.episodes - 1}")
     print("| drones | sim s / episode | wall s / episode | real-time factor (median) | min–max | in pipelines |")

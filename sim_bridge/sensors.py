@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from pacnav_onboard.compiled import kernel
 from pacnav_onboard.messages import DetectionFrame, Scan
 
