@@ -53,6 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers.autopilot import Flavour
+from pacnav_onboard.pipeline import warm_up
 from pacnav_onboard.settings import OnboardConfig
 
 from .vehicle_emulator import EmulatorServer, EndpointConfig, VehicleEmulator, sitl_endpoint
@@ -356,6 +357,12 @@ def run_sitl(scenario_path: str | Path, spawn: bool = False, out_dir: str | Path
     if scenario.controller.name != "pacnav":
         print(f"sitl: the services fly PACNav; the scenario's controller {scenario.controller.name!r} "
               "applies to pacnav-sim run/batch only", flush=True)
+    if spawn:
+        # Compile the pipeline's kernels once here, into the cache the services load, rather than in
+        # every service at once against the start-up bound (a machine's first run compiles for ~15 s).
+        started = time.monotonic()
+        warm_up(config or OnboardConfig())
+        print(f"sitl: pipeline kernels ready in {time.monotonic() - started:.1f} s", flush=True)
     run = _Run(scenario, world, ports, flavour, out, spawn, rate_hz, startup_timeout_s, stop_timeout_s,
                sensor_rngs, config)
     return asyncio.run(_main(run))
