@@ -549,21 +549,13 @@ def _kf_predict(x, P, F, Q):
     n = x.shape[0]
     x_out = np.zeros((n, 6))
     P_out = np.empty((n, 6, 6))
-    FP = np.empty((6, 6))
+    scratch = np.empty((6, 6))
     for k in range(n):
         for i in range(6):
             for j in range(6):
                 x_out[k, i] += F[i, j] * x[k, j]
-                total = 0.0
-                for m in range(6):
-                    total += F[i, m] * P[k, m, j]
-                FP[i, j] = total
-        for i in range(6):
-            for j in range(6):
-                total = 0.0
-                for m in range(6):
-                    total += FP[i, m] * F[j, m]
-                P_out[k, i, j] = total + Q[i, j]
+        _sandwich(F, P[k], P_out[k], scratch)
+        P_out[k] += Q
     return x_out, P_out
 
 
@@ -578,8 +570,7 @@ def _kf_update(x, P, z, R):
     P_out = np.empty((n, 6, 6))
     K = np.empty((6, 3))
     I_KH = np.empty((6, 6))
-    A = np.empty((6, 6))
-    KR = np.empty((6, 3))
+    scratch = np.empty((6, 6))
     for k in range(n):
         S_inv = np.linalg.inv(P[k, :3, :3] + R[k])              # (H P Hᵀ + R)⁻¹
         for i in range(6):                                     # K = P Hᵀ S⁻¹
@@ -590,21 +581,29 @@ def _kf_update(x, P, z, R):
             x_out[k, i] += K[i, 0] * y0 + K[i, 1] * y1 + K[i, 2] * y2
             for j in range(6):
                 I_KH[i, j] = (1.0 if i == j else 0.0) - (K[i, j] if j < 3 else 0.0)
-            for j in range(3):
-                KR[i, j] = K[i, 0] * R[k, 0, j] + K[i, 1] * R[k, 1, j] + K[i, 2] * R[k, 2, j]
-        for i in range(6):
-            for j in range(6):
-                total = 0.0
-                for m in range(6):
-                    total += I_KH[i, m] * P[k, m, j]
-                A[i, j] = total
-        for i in range(6):
-            for j in range(6):
-                total = KR[i, 0] * K[j, 0] + KR[i, 1] * K[j, 1] + KR[i, 2] * K[j, 2]
-                for m in range(6):
-                    total += A[i, m] * I_KH[j, m]
-                P_out[k, i, j] = total
+        _sandwich(I_KH, P[k], P_out[k], scratch)
+        _sandwich(K, R[k], P_out[k], scratch, True)
     return x_out, P_out
+
+
+@kernel
+def _sandwich(M, C, out, scratch, accumulate=False):
+    """out = M C Mᵀ (or out += M C Mᵀ) for a square C, written out: the 6×6 products of one track cost
+    less as loops than as calls. `scratch` holds M C (at least M's shape)."""
+    rows, inner = M.shape
+    MC = scratch[:rows, :inner]
+    for i in range(rows):
+        for j in range(inner):
+            total = 0.0
+            for m in range(inner):
+                total += M[i, m] * C[m, j]
+            MC[i, j] = total
+    for i in range(rows):
+        for j in range(rows):
+            total = 0.0
+            for m in range(inner):
+                total += MC[i, m] * M[j, m]
+            out[i, j] = out[i, j] + total if accumulate else total
 
 
 @kernel
