@@ -10,20 +10,19 @@ import numpy as np
 from .navigation import informed_navigation, informed_slowdown, uninformed_navigation
 from .navigator import NavigationContext, NavigationDecision
 from .path_history import PathHistories
-from .path_metrics import path_persistence, path_similarity, path_steps, path_straightness
+from .path_metrics import PathSteps, path_persistence, path_similarity, path_steps, path_straightness
 from .settings import PlannerSettings
 from .target_selection import CandidateInputs, candidate_mask, candidate_scores, select_target
 
 
 @dataclass(frozen=True, eq=False)
 class _HistoryMetrics:
-    """γ_ij, σ_ijl and the history ends, rows aligned with the track ids they were computed for."""
+    """γ_ij, σ_ijl and the displacements they came from (history ends, element counts), rows aligned
+    with the track ids they were computed for."""
 
     persistence: np.ndarray
     similarity: np.ndarray
-    newest_enu_m: np.ndarray
-    oldest_enu_m: np.ndarray
-    element_count: np.ndarray
+    steps: PathSteps
 
 
 class PacnavNavigator:
@@ -53,8 +52,7 @@ class PacnavNavigator:
             gamma = path_persistence(steps, settings.min_history_elements)
             if self.loop_aware:
                 gamma = np.minimum(gamma, gamma * path_straightness(steps))
-            self._metrics = _HistoryMetrics(gamma, path_similarity(steps), steps.newest_enu_m,
-                                            steps.oldest_enu_m, steps.element_count)
+            self._metrics = _HistoryMetrics(gamma, path_similarity(steps), steps)
             self._metrics_key = key
         return self._metrics
 
@@ -75,7 +73,7 @@ class PacnavNavigator:
         previous_tracked = self.target_id in ids
         apply_criterion_ii = previous_tracked or not self.gate_criterion_ii_on_tracked
         mask = candidate_mask(
-            CandidateInputs(ids, distances, h.newest_enu_m, h.oldest_enu_m, h.element_count),
+            CandidateInputs(ids, distances, h.steps.newest_enu_m, h.steps.oldest_enu_m, h.steps.element_count),
             s.proximity_radius_m, s.min_history_elements,
             self.previous_target_enu_m if apply_criterion_ii else None,
             self.target_id if previous_tracked else None)
@@ -91,7 +89,7 @@ class PacnavNavigator:
 
         row = ids.index(chosen)
         # d_i[k] = [H_ij*]_1, eq. (1); a track kept before its first sample is aimed at directly
-        target = h.newest_enu_m[row] if h.element_count[row] else neighbours[row]
+        target = h.steps.newest_enu_m[row] if h.steps.element_count[row] else neighbours[row]
         n = uninformed_navigation(p, target, neighbours, s.navigation_gain, s.lookahead_m,
                                   s.safety_radius_m, s.proximity_radius_m)
         self.target_id = chosen

@@ -65,13 +65,3 @@ class PathHistories:
         view = out.view()
         view.flags.writeable = False
         return view
-
-    def history(self, track_id: int) -> np.ndarray:
-        """H_ij: the track's samples newest first, (m, 2), without the missing slots."""
-        samples = self._positions[self._rows[track_id]]
-        return samples[np.isfinite(samples[:, 0])]
-
-    def element_counts(self) -> dict[int, int]:
-        """|H_ij| for every track."""
-        counts = np.isfinite(self._positions[:, :, 0]).sum(axis=1)
-        return {track_id: int(counts[row]) for track_id, row in self._rows.items()}

@@ -18,13 +18,10 @@ from pacnav_onboard.compiled import kernel
 from pacnav_onboard.messages import DetectionFrame, Scan
 
 from .scenario import DetectionSpec, LidarSpec
+from .vehicles import wrap_angle
 from .world import Forest
 
 FALSE_ALARM_HEIGHT_STD_M = 0.3  # false detections scatter around the observer's height
-
-
-def wrap_angle(angle_rad):
-    return (np.asarray(angle_rad) + np.pi) % (2 * np.pi) - np.pi
 
 
 def world_to_body(vectors_world: np.ndarray, yaw_rad: np.ndarray) -> np.ndarray:

@@ -6,6 +6,12 @@ from pacnav_onboard.messages import Track
 from pacnav_onboard.path_history import PathHistories
 
 
+def history(h, track_id):
+    """H_ij: the track's samples newest first, without the missing slots."""
+    samples = h.positions((track_id,))[0]
+    return samples[np.isfinite(samples[:, 0])]
+
+
 def track(track_id, x, y=0.0):
     return Track(track_id, 0.0, np.array([x, y, 0.0]), np.zeros(3), np.eye(3))
 
@@ -15,7 +21,7 @@ def test_samples_on_the_grid_newest_first_within_the_window():
     for k in range(61):                       # 3 s at 20 Hz, flying +x at 1 m/s
         t = k * 0.05
         h.update((track(1, t),), t)
-    samples = h.history(1)
+    samples = history(h, 1)
     assert samples.shape == (5, 2)            # 2 s window / 0.5 s → 5 grid instants
     assert np.allclose(samples[:, 0], [3.0, 2.5, 2.0, 1.5, 1.0])
 
@@ -29,7 +35,7 @@ def test_histories_are_aligned_by_time_across_tracks():
     both = h.positions((1, 2))
     assert np.isfinite(both[1, :3, 0]).all() and np.isnan(both[1, 3:, 0]).all()
     assert np.allclose(both[0, :3, 0] + 10, both[1, :3, 0])     # same slot = same instant
-    assert h.element_counts() == {1: 5, 2: 3}
+    assert np.isfinite(both[:, :, 0]).sum(axis=1).tolist() == [5, 3]
 
 
 def test_a_lost_track_loses_its_history_and_a_new_one_starts_empty():
@@ -40,7 +46,7 @@ def test_a_lost_track_loses_its_history_and_a_new_one_starts_empty():
     h.update((), 2.05)
     assert h.track_ids == () and h.version != version
     h.update((track(1, 0.0),), 2.5)
-    assert h.history(1).shape == (1, 2)
+    assert history(h, 1).shape == (1, 2)
 
 
 def test_skipped_epochs_leave_gaps_not_stale_copies():
