@@ -10,6 +10,7 @@ between the tracker, the pipeline and the telemetry without defensive copies.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -135,3 +136,68 @@ class Track:
     position_covariance_m2: np.ndarray
     identity: int = -1
     last_update_s: float = field(default=float("nan"))
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class TrackSet:
+    """The confirmed neighbour tracks of one tick, one row per track in ascending track id: what the
+    tracker hands the planner. Iterating or indexing gives `Track` values; the planner reads the
+    columns, which a 20 Hz loop over every neighbour of every simulated drone cannot afford to rebuild
+    from per-track objects."""
+
+    track_ids: tuple[int, ...]
+    t_s: np.ndarray                     # (n,) time each row is predicted to
+    position_enu_m: np.ndarray          # (n, 3)
+    velocity_enu_m_s: np.ndarray        # (n, 3)
+    position_covariance_m2: np.ndarray  # (n, 3, 3)
+    identities: np.ndarray              # (n,) int64, -1 where unlabelled
+    last_update_s: np.ndarray           # (n,)
+
+    def __post_init__(self) -> None:
+        ids = tuple(int(i) for i in self.track_ids)
+        n = len(ids)
+        _set(self, "track_ids", ids)
+        _set(self, "t_s", frozen_array(self.t_s, (n,), "t_s"))
+        _set(self, "position_enu_m", frozen_array(self.position_enu_m, (n, 3), "position_enu_m"))
+        _set(self, "velocity_enu_m_s", frozen_array(self.velocity_enu_m_s, (n, 3), "velocity_enu_m_s"))
+        _set(self, "position_covariance_m2",
+             frozen_array(self.position_covariance_m2, (n, 3, 3), "position_covariance_m2"))
+        _set(self, "identities", frozen_array(self.identities, (n,), "identities", dtype=np.int64))
+        _set(self, "last_update_s", frozen_array(self.last_update_s, (n,), "last_update_s"))
+
+    @classmethod
+    def of(cls, tracks: Iterable[Track]) -> TrackSet:
+        """The set holding `tracks` (in the order given)."""
+        tracks = tuple(tracks)
+        return cls(tuple(t.track_id for t in tracks), [t.t_s for t in tracks],
+                   np.reshape([t.position_enu_m for t in tracks], (-1, 3)),
+                   np.reshape([t.velocity_enu_m_s for t in tracks], (-1, 3)),
+                   np.reshape([t.position_covariance_m2 for t in tracks], (-1, 3, 3)),
+                   np.array([t.identity for t in tracks], dtype=np.int64), [t.last_update_s for t in tracks])
+
+    @classmethod
+    def _of_fresh_arrays(cls, track_ids: tuple[int, ...], *columns: np.ndarray) -> TrackSet:
+        """A set from arrays its caller has just allocated with the right shapes and dtypes and hands
+        over (the tracker's kernels): they are frozen in place instead of checked and copied again."""
+        value = object.__new__(cls)
+        _set(value, "track_ids", track_ids)
+        for name, column in zip(("t_s", "position_enu_m", "velocity_enu_m_s", "position_covariance_m2",
+                                 "identities", "last_update_s"), columns):
+            column.flags.writeable = False
+            _set(value, name, column)
+        return value
+
+    def __len__(self) -> int:
+        return len(self.track_ids)
+
+    def __getitem__(self, row: int) -> Track:
+        return Track(self.track_ids[row], float(self.t_s[row]), self.position_enu_m[row], self.velocity_enu_m_s[row],
+                     self.position_covariance_m2[row], int(self.identities[row]), float(self.last_update_s[row]))
+
+    def __iter__(self) -> Iterator[Track]:
+        return (self[row] for row in range(len(self)))
+
+
+#: No confirmed tracks.
+NO_TRACKS = TrackSet((), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0, np.int64),
+                     np.zeros(0))

@@ -8,12 +8,11 @@ a comparison between them measures only the choice of target and navigation vect
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
 from typing import Mapping, Protocol
 
 import numpy as np
 
-from .messages import Track
+from .messages import TrackSet
 from .path_history import PathHistories
 from .settings import PlannerSettings
 
@@ -26,15 +25,15 @@ class NavigationContext:
     position_enu_m: np.ndarray          # p_i, (2,)
     velocity_enu_m_s: np.ndarray        # (2,)
     previous_command_enu_m_s: np.ndarray  # u_i[k-1], (2,)
-    tracks: tuple[Track, ...]           # N_i: confirmed neighbour tracks, predicted to t_s
+    tracks: TrackSet                    # N_i: confirmed neighbour tracks, predicted to t_s
     histories: PathHistories            # H_ij for every track in `tracks`
     goal_enu_m: np.ndarray | None       # g, (2,), only on informed drones
     settings: PlannerSettings
 
-    @cached_property
+    @property
     def neighbours_enu_m(self) -> np.ndarray:
-        """p̌_ij of every track, horizontal, (n, 2)."""
-        return np.array([t.position_enu_m[:2] for t in self.tracks]).reshape(-1, 2)
+        """p̌_ij of every track, horizontal, (n, 2) (a read-only view)."""
+        return self.tracks.position_enu_m[:, :2]
 
 
 @dataclass(frozen=True, eq=False)

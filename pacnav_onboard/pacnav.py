@@ -68,7 +68,7 @@ class PacnavNavigator:
             n = informed_navigation(p, context.goal_enu_m, slowdown, s.navigation_gain, s.lookahead_m)
             return NavigationDecision(n, None, context.goal_enu_m)
 
-        ids = tuple(t.track_id for t in context.tracks)
+        ids = context.tracks.track_ids
         h = self._history_metrics(context.histories, ids, s)
         previous_tracked = self.target_id in ids
         apply_criterion_ii = previous_tracked or not self.gate_criterion_ii_on_tracked

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from .messages import Track
+from .messages import TrackSet
 
 
 class PathHistories:
@@ -33,12 +33,12 @@ class PathHistories:
     def track_ids(self) -> tuple[int, ...]:
         return tuple(self._rows)
 
-    def update(self, tracks: tuple[Track, ...], t_s: float) -> None:
+    def update(self, tracks: TrackSet, t_s: float) -> None:
         """Drop the histories of tracks no longer confirmed (a lost track loses its history) and, when a
         new grid instant has passed, shift every history by the elapsed epochs and sample each track."""
         epoch = int(math.floor(t_s / self.sample_s + 1e-9))
-        ids = [t.track_id for t in tracks]
-        if list(self._rows) != ids:
+        ids = tracks.track_ids
+        if tuple(self._rows) != ids:
             old = self._positions
             fresh = np.full((len(ids), self.slots, 2), np.nan)
             for row, track_id in enumerate(ids):
@@ -49,10 +49,10 @@ class PathHistories:
             self.version += 1
         if self.epoch is None or epoch > self.epoch:
             shift = self.slots if self.epoch is None else min(epoch - self.epoch, self.slots)
-            self._positions = np.roll(self._positions, shift, axis=1)
-            self._positions[:, :shift] = np.nan
-            if tracks:
-                self._positions[:, 0] = np.array([t.position_enu_m[:2] for t in tracks])
+            shifted = np.full_like(self._positions, np.nan)
+            shifted[:, shift:] = self._positions[:, :self.slots - shift]
+            shifted[:, 0] = tracks.position_enu_m[:, :2]
+            self._positions = shifted
             self.epoch = epoch
             self.version += 1
 

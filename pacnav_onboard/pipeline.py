@@ -15,7 +15,7 @@ import numpy as np
 
 from .avoidance import avoidance_vector
 from .command import heading, limit_change, saturate, vertical_speed
-from .messages import DetectionFrame, OwnState, Scan, Track, VelocityCommand
+from .messages import DetectionFrame, OwnState, Scan, TrackSet, VelocityCommand
 from .navigator import NavigationContext, Navigator
 from .pacnav import PacnavNavigator
 from .path_history import PathHistories
@@ -36,7 +36,7 @@ class Diagnostics:
     obstacle_count: int
     navigation_enu_m_s: np.ndarray
     avoidance_enu_m_s: np.ndarray
-    tracks: tuple[Track, ...]
+    tracks: TrackSet
     rejected_detections: Mapping[str, int] = field(default_factory=dict)
 
 

@@ -38,7 +38,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
 from .compiled import kernel
-from .messages import DetectionFrame, Track
+from .messages import NO_TRACKS, DetectionFrame, TrackSet
 from .settings import TrackerSettings
 
 #: Reasons a detection (or a whole frame) is rejected; each is counted as ``rejected_<reason>``.
@@ -249,7 +249,7 @@ class Tracker:
             confirmed=newly_confirmed,
         )
 
-    def confirmed(self, now_s: float) -> tuple[Track, ...]:
+    def confirmed(self, now_s: float) -> TrackSet:
         """Confirmed tracks predicted to `now_s`, ordered by track id.
 
         The prediction uses copies and leaves every filter as it was; the only state change is that
@@ -263,17 +263,15 @@ class Tracker:
             self._counters["tracks_deleted"] += self._delete_timed_out(now)
         tracks, shown = self._tracks, self._tracks.is_confirmed
         if not shown.any():
-            return ()
+            return NO_TRACKS
         lo = -(self._s.max_frame_age_s + self._s.delete_after_s)
         hi = self._s.delete_after_s + self._s.max_frame_age_s
         dt = min(max(now - self._filter_t_s, lo), hi) if math.isfinite(now) else 0.0
         rows = shown.nonzero()[0]
         pos, vel, cov, step = _extrapolate(tracks.x, tracks.P, rows, dt, self._accel_var)
-        for arr in (pos, vel, cov):
-            arr.flags.writeable = False  # shared with the planner and telemetry, like every message
         # Rows are in track-id order already.
-        return tuple(map(Track, tracks.track_id[rows].tolist(), (step + self._filter_t_s).tolist(), pos, vel, cov,
-                         tracks.identity[rows].tolist(), tracks.last_update_s[rows].tolist()))
+        return TrackSet._of_fresh_arrays(tuple(tracks.track_id[rows].tolist()), step + self._filter_t_s, pos, vel,
+                                         cov, tracks.identity[rows], tracks.last_update_s[rows])
 
     # ------------------------------------------------------------------ validation
 

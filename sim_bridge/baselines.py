@@ -21,9 +21,7 @@ MOVING_SPEED_M_S = 0.1   # a neighbour slower than this has no heading to align 
 
 def _neighbours(context: NavigationContext) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
     tracks = context.tracks
-    positions = np.array([t.position_enu_m[:2] for t in tracks], dtype=float).reshape(-1, 2)
-    velocities = np.array([t.velocity_enu_m_s[:2] for t in tracks], dtype=float).reshape(-1, 2)
-    return positions, velocities, tuple(t.track_id for t in tracks)
+    return tracks.position_enu_m[:, :2], tracks.velocity_enu_m_s[:, :2], tracks.track_ids
 
 
 def _unit(vectors: np.ndarray) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from pacnav_onboard.messages import Track
+from pacnav_onboard.messages import Track, TrackSet
 from pacnav_onboard.path_history import PathHistories
 
 
@@ -16,11 +16,15 @@ def track(track_id, x, y=0.0):
     return Track(track_id, 0.0, np.array([x, y, 0.0]), np.zeros(3), np.eye(3))
 
 
+def tracks(*each):
+    return TrackSet.of(each)
+
+
 def test_samples_on_the_grid_newest_first_within_the_window():
     h = PathHistories(window_s=2.0, sample_s=0.5)
     for k in range(61):                       # 3 s at 20 Hz, flying +x at 1 m/s
         t = k * 0.05
-        h.update((track(1, t),), t)
+        h.update(tracks(track(1, t)), t)
     samples = history(h, 1)
     assert samples.shape == (5, 2)            # 2 s window / 0.5 s → 5 grid instants
     assert np.allclose(samples[:, 0], [3.0, 2.5, 2.0, 1.5, 1.0])
@@ -30,8 +34,7 @@ def test_histories_are_aligned_by_time_across_tracks():
     h = PathHistories(window_s=2.0, sample_s=0.5)
     for k in range(41):
         t = k * 0.05
-        tracks = (track(1, t),) + ((track(2, 10 + t),) if t >= 1.0 else ())
-        h.update(tracks, t)
+        h.update(tracks(track(1, t), *((track(2, 10 + t),) if t >= 1.0 else ())), t)
     both = h.positions((1, 2))
     assert np.isfinite(both[1, :3, 0]).all() and np.isnan(both[1, 3:, 0]).all()
     assert np.allclose(both[0, :3, 0] + 10, both[1, :3, 0])     # same slot = same instant
@@ -41,17 +44,17 @@ def test_histories_are_aligned_by_time_across_tracks():
 def test_a_lost_track_loses_its_history_and_a_new_one_starts_empty():
     h = PathHistories(window_s=2.0, sample_s=0.5)
     for k in range(41):
-        h.update((track(1, k * 0.05),), k * 0.05)
+        h.update(tracks(track(1, k * 0.05)), k * 0.05)
     version = h.version
-    h.update((), 2.05)
+    h.update(tracks(), 2.05)
     assert h.track_ids == () and h.version != version
-    h.update((track(1, 0.0),), 2.5)
+    h.update(tracks(track(1, 0.0)), 2.5)
     assert history(h, 1).shape == (1, 2)
 
 
 def test_skipped_epochs_leave_gaps_not_stale_copies():
     h = PathHistories(window_s=2.0, sample_s=0.5)
-    h.update((track(1, 0.0),), 0.0)
-    h.update((track(1, 1.0),), 1.0)          # the 0.5 s instant was never seen
+    h.update(tracks(track(1, 0.0)), 0.0)
+    h.update(tracks(track(1, 1.0)), 1.0)          # the 0.5 s instant was never seen
     samples = h.positions((1,))[0]
     assert np.allclose(samples[0], [1.0, 0.0]) and np.isnan(samples[1, 0]) and np.allclose(samples[2], [0.0, 0.0])

@@ -453,7 +453,7 @@ def test_confirmed_track_coasts_then_is_deleted_after_timeout():
     # Queried between frames: there until delete_after_s past the last update, gone just after.
     assert len(tracker.confirmed(last + 1.0 - 1e-6)) == 1
     assert tracker.counters["tracks_deleted"] == 0
-    assert tracker.confirmed(last + 1.0 + 1e-6) == ()
+    assert len(tracker.confirmed(last + 1.0 + 1e-6)) == 0
     assert tracker.counters["tracks_deleted"] == 1 and tracker.track_count == 0
 
 
