@@ -7,14 +7,18 @@ motion threshold is "no motion": its unit vector is zero, so it adds 0 to a mean
 an undefined angle.
 
 Every metric reads the same displacements, so they are derived once per set of histories
-(`path_steps`) and each metric is a few operations on them.
+(`path_steps`) and each metric is one pass over them. The passes are compiled loops (`compiled.kernel`):
+on a dozen histories of nine samples, NumPy's per-call overhead was the whole cost.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from .compiled import kernel
 
 
 @dataclass(frozen=True, eq=False)
@@ -31,19 +35,35 @@ class PathSteps:
 
 def path_steps(samples_enu_m: np.ndarray, motion_threshold_m: float) -> PathSteps:
     """Displacements, their validity, lengths and units, and the history ends, of `samples` (n, slots, 2)."""
-    samples = np.asarray(samples_enu_m, dtype=float)
-    displacement = samples[:, :-1] - samples[:, 1:]
-    valid = np.isfinite(displacement[:, :, 0] + displacement[:, :, 1])
-    length = np.hypot(displacement[:, :, 0], displacement[:, :, 1])
-    length[~valid] = 0.0
-    moving = length > max(motion_threshold_m, 1e-12)
-    units = np.zeros_like(displacement)
-    np.divide(displacement, length[..., None], out=units, where=moving[..., None])
-    finite = np.isfinite(samples[:, :, 0])
-    rows = np.arange(samples.shape[0])
-    newest = samples[rows, np.argmax(finite, axis=1)]
-    oldest = samples[rows, samples.shape[1] - 1 - np.argmax(finite[:, ::-1], axis=1)]
-    return PathSteps(units, valid, length, finite.sum(axis=1), newest, oldest)
+    samples = np.ascontiguousarray(samples_enu_m, dtype=float)
+    return PathSteps(*_path_steps(samples, max(float(motion_threshold_m), 1e-12)))
+
+
+@kernel
+def _path_steps(samples, motion_threshold_m):
+    n, slots = samples.shape[0], samples.shape[1]
+    units = np.zeros((n, slots - 1, 2))
+    valid = np.zeros((n, slots - 1), dtype=np.bool_)
+    length = np.zeros((n, slots - 1))
+    count = np.zeros(n, dtype=np.int64)
+    newest = np.full((n, 2), np.nan)
+    oldest = np.full((n, 2), np.nan)
+    for j in range(n):
+        for k in range(slots):
+            if math.isfinite(samples[j, k, 0]):
+                if count[j] == 0:
+                    newest[j] = samples[j, k]
+                oldest[j] = samples[j, k]
+                count[j] += 1
+        for k in range(slots - 1):
+            d_x, d_y = samples[j, k, 0] - samples[j, k + 1, 0], samples[j, k, 1] - samples[j, k + 1, 1]
+            if not math.isfinite(d_x + d_y):
+                continue
+            valid[j, k] = True
+            length[j, k] = math.hypot(d_x, d_y)
+            if length[j, k] > motion_threshold_m:
+                units[j, k, 0], units[j, k, 1] = d_x / length[j, k], d_y / length[j, k]
+    return units, valid, length, count, newest, oldest
 
 
 def path_persistence(steps: PathSteps, min_elements: int = 3) -> np.ndarray:
@@ -51,13 +71,22 @@ def path_persistence(steps: PathSteps, min_elements: int = 3) -> np.ndarray:
 
     γ = (1/(m−2)) Σ_k ĥ_k · ĥ_{k+1} over the m−2 consecutive pairs of the m samples: straight flight
     → 1, reversal → −1, hovering → 0. Undefined below `min_elements` samples, where it is −1."""
-    units = steps.units
-    pair_valid = steps.valid[:, :-1] & steps.valid[:, 1:]
-    # absent intervals have zero units, so they add nothing to the sum
-    cosines = np.einsum("nkd,nkd->n", units[:, :-1], units[:, 1:])
-    pairs = pair_valid.sum(axis=1)
-    gamma = cosines / np.maximum(pairs, 1)
-    return np.where((steps.element_count >= min_elements) & (pairs > 0), gamma, -1.0)
+    return _path_persistence(steps.units, steps.valid, steps.element_count, int(min_elements))
+
+
+@kernel
+def _path_persistence(units, valid, element_count, min_elements):
+    n, intervals = valid.shape
+    gamma = np.full(n, -1.0)
+    for j in range(n):
+        cosines, pairs = 0.0, 0
+        for k in range(intervals - 1):
+            # absent intervals have zero units, so they add nothing to the sum
+            cosines += units[j, k, 0] * units[j, k + 1, 0] + units[j, k, 1] * units[j, k + 1, 1]
+            pairs += valid[j, k] and valid[j, k + 1]
+        if element_count[j] >= min_elements and pairs > 0:
+            gamma[j] = cosines / pairs
+    return gamma
 
 
 def path_straightness(steps: PathSteps) -> np.ndarray:
@@ -65,11 +94,19 @@ def path_straightness(steps: PathSteps) -> np.ndarray:
 
     Not in the paper: a drone circling a trunk keeps a high step-to-step cosine, and this is what tells
     the loop apart (DESIGN.md §4, known pitfalls). Hovering (no path) counts as 0."""
-    path_length = steps.length_m.sum(axis=1)
-    net = np.nan_to_num(steps.newest_enu_m - steps.oldest_enu_m)
-    net_length = np.hypot(net[:, 0], net[:, 1])
-    straight = path_length > 1e-9
-    return np.where(straight, np.minimum(net_length / np.where(straight, path_length, 1.0), 1.0), 0.0)
+    return _path_straightness(steps.length_m, steps.newest_enu_m, steps.oldest_enu_m)
+
+
+@kernel
+def _path_straightness(length_m, newest_enu_m, oldest_enu_m):
+    n = length_m.shape[0]
+    straightness = np.zeros(n)
+    for j in range(n):
+        path_length = length_m[j].sum()
+        net_length = math.hypot(newest_enu_m[j, 0] - oldest_enu_m[j, 0], newest_enu_m[j, 1] - oldest_enu_m[j, 1])
+        if path_length > 1e-9 and math.isfinite(net_length):
+            straightness[j] = min(net_length / path_length, 1.0)
+    return straightness
 
 
 def path_similarity(steps: PathSteps) -> np.ndarray:
@@ -77,12 +114,20 @@ def path_similarity(steps: PathSteps) -> np.ndarray:
 
     Aligned by time (the common grid), not by index. Pairs with no common interval get 0. The diagonal
     is set to 0 so that Σ_l σ_ijl over a candidate set can be a plain row sum."""
-    units = steps.units                       # zero where an interval is absent
-    n = units.shape[0]
-    flat = units.reshape(n, units.shape[1] * 2)
-    dots = flat @ flat.T
-    valid = steps.valid.astype(float)
-    common = valid @ valid.T
-    sigma = np.divide(dots, common, out=np.zeros_like(dots), where=common > 0)
-    np.fill_diagonal(sigma, 0.0)
+    return _path_similarity(steps.units, steps.valid)
+
+
+@kernel
+def _path_similarity(units, valid):
+    n, intervals = valid.shape
+    sigma = np.zeros((n, n))
+    for j in range(n):
+        for l in range(j + 1, n):
+            dots, common = 0.0, 0
+            for k in range(intervals):
+                # zero units where an interval is absent
+                dots += units[j, k, 0] * units[l, k, 0] + units[j, k, 1] * units[l, k, 1]
+                common += valid[j, k] and valid[l, k]
+            if common > 0:
+                sigma[j, l] = sigma[l, j] = dots / common
     return sigma

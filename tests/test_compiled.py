@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from pacnav_onboard import avoidance, command, navigation, scan_obstacles, target_selection
+from pacnav_onboard import avoidance, command, navigation, path_metrics, scan_obstacles, target_selection
 
 
 def points(rng, n, spread=4.0, nan_share=0.1):
@@ -55,6 +55,39 @@ def best_args(rng):
     return np.round(rng.uniform(-1, 1, n), 1), rng.random(n) < 0.6   # rounding makes ties likely
 
 
+def history_samples(rng):
+    """(n, 9, 2) histories, newest slot first: random walks, some hovering, with gaps and empty rows."""
+    n = int(rng.integers(0, 8))
+    steps = rng.normal(0, 0.4, (n, 9, 2)) * (rng.random((n, 1, 1)) < 0.8)
+    samples = np.cumsum(steps, axis=1)
+    samples[rng.random((n, 9)) < 0.2] = np.nan
+    samples[rng.random(n) < 0.1] = np.nan
+    return samples
+
+
+def steps_of(rng):
+    return path_metrics._path_steps.py_func(history_samples(rng), 0.02)
+
+
+def path_steps_args(rng):
+    return history_samples(rng), float(rng.choice([1e-12, 0.02, 0.3]))
+
+
+def persistence_args(rng):
+    units, valid, _, count, _, _ = steps_of(rng)
+    return units, valid, count, 3
+
+
+def straightness_args(rng):
+    _, _, length, _, newest, oldest = steps_of(rng)
+    return length, newest, oldest
+
+
+def similarity_args(rng):
+    units, valid, *_ = steps_of(rng)
+    return units, valid
+
+
 KERNELS = [
     (avoidance._avoidance_sum, avoidance_args),
     (navigation._scale_towards_close, close_neighbour_args),
@@ -63,6 +96,10 @@ KERNELS = [
     (target_selection._candidate_mask, mask_args),
     (target_selection._candidate_scores, score_args),
     (target_selection._first_best, best_args),
+    (path_metrics._path_steps, path_steps_args),
+    (path_metrics._path_persistence, persistence_args),
+    (path_metrics._path_straightness, straightness_args),
+    (path_metrics._path_similarity, similarity_args),
 ]
 
 
