@@ -12,7 +12,7 @@ from .navigator import NavigationContext, NavigationDecision
 from .path_history import PathHistories
 from .path_metrics import PathSteps, path_persistence, path_similarity, path_steps, path_straightness
 from .settings import PlannerSettings
-from .target_selection import CandidateInputs, candidate_mask, candidate_scores, select_target
+from .target_selection import CandidateInputs, choose_target
 
 
 @dataclass(frozen=True, eq=False)
@@ -70,19 +70,16 @@ class PacnavNavigator:
 
         ids = context.tracks.track_ids
         h = self._history_metrics(context.histories, ids, s)
-        previous_tracked = self.target_id in ids
-        apply_criterion_ii = previous_tracked or not self.gate_criterion_ii_on_tracked
-        mask = candidate_mask(
+        followed = self.target_id if self.target_id in ids else None
+        apply_criterion_ii = followed is not None or not self.gate_criterion_ii_on_tracked
+        choice = choose_target(
             CandidateInputs(ids, distances, h.steps.newest_enu_m, h.steps.oldest_enu_m, h.steps.element_count),
-            s.proximity_radius_m, s.min_history_elements,
-            self.previous_target_enu_m if apply_criterion_ii else None,
-            self.target_id if previous_tracked else None)
-        scores = candidate_scores(h.persistence, h.similarity, mask)
-        chosen = select_target(ids, scores, mask, self.target_id if previous_tracked else None,
-                               self.switching_margin)
-        if chosen is None and previous_tracked:
-            chosen = self.target_id            # no candidates: keep following while still tracked
-        candidate_report = {i: score for i, score, candidate in zip(ids, scores.tolist(), mask.tolist()) if candidate}
+            h.persistence, h.similarity, s.proximity_radius_m, s.min_history_elements,
+            self.previous_target_enu_m if apply_criterion_ii else None, followed, self.switching_margin)
+        # no candidates: keep following while still tracked
+        chosen = ids[choice.row] if choice.row >= 0 else followed
+        candidate_report = {i: score for i, score, candidate in zip(ids, choice.scores.tolist(), choice.mask.tolist())
+                            if candidate}
         if chosen is None:                     # nobody to follow: hold position
             self.target_id = None
             return NavigationDecision(np.zeros(2), None, None, candidate_report)

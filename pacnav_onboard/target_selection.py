@@ -21,25 +21,54 @@ class CandidateInputs:
     element_count: np.ndarray     # |H_ij|
 
 
-def candidate_mask(inputs: CandidateInputs, proximity_radius_m: float, min_elements: int,
-                   previous_target_enu_m: np.ndarray | None, followed_id: int | None) -> np.ndarray:
-    """T_i[k] as a boolean mask over the tracks.
+@dataclass(frozen=True, eq=False)
+class TargetChoice:
+    """T_i[k] as a mask over the tracks, every track's eq. (2) objective (meaningful on T_i[k]) and
+    the row of j*, −1 when T_i[k] is empty."""
 
-    (i) beyond the proximity radius R^f; (ii) not moving towards the previous target d_i[k−1], i.e.
-    the newest element is not closer to it than the oldest (the drone currently followed is exempt; no
-    previous target, no test); (iii) at least `min_elements` history elements."""
+    mask: np.ndarray
+    scores: np.ndarray
+    row: int
+
+
+def choose_target(inputs: CandidateInputs, persistence: np.ndarray, similarity: np.ndarray,
+                  proximity_radius_m: float, min_elements: int, previous_target_enu_m: np.ndarray | None,
+                  followed_id: int | None, switching_margin: float) -> TargetChoice:
+    """The candidates T_i[k] (criteria (i)–(iii)), their scores γ_ij + Σ_{l∈T\\j} σ_ijl and the target
+    j* = argmax over T_i[k] (eq. (2)), keeping the followed drone unless another candidate beats it by
+    the switching margin (plain argmax with margin 0).
+
+    `similarity` has a zero diagonal (`path_metrics.path_similarity`), so the sum over T leaves j out.
+    `followed_id` is the drone followed now (None when none is tracked): criterion (ii) exempts it."""
     followed = inputs.track_ids.index(followed_id) if followed_id in inputs.track_ids else -1
     has_previous = previous_target_enu_m is not None
     d_x, d_y = (float(previous_target_enu_m[0]), float(previous_target_enu_m[1])) if has_previous else (0.0, 0.0)
-    return _candidate_mask(np.asarray(inputs.distance_m, dtype=float), np.asarray(inputs.newest_enu_m, dtype=float),
-                           np.asarray(inputs.oldest_enu_m, dtype=float),
-                           np.asarray(inputs.element_count, dtype=np.int64), float(proximity_radius_m),
-                           int(min_elements), has_previous, d_x, d_y, followed)
+    mask, scores, row = _choose(
+        np.asarray(inputs.distance_m, dtype=float), np.asarray(inputs.newest_enu_m, dtype=float),
+        np.asarray(inputs.oldest_enu_m, dtype=float), np.asarray(inputs.element_count, dtype=np.int64),
+        np.asarray(persistence, dtype=float), np.asarray(similarity, dtype=float), float(proximity_radius_m),
+        int(min_elements), has_previous, d_x, d_y, followed, float(switching_margin))
+    return TargetChoice(mask, scores, row)
+
+
+@kernel
+def _choose(distance_m, newest_enu_m, oldest_enu_m, element_count, persistence, similarity, proximity_radius_m,
+            min_elements, has_previous, d_x, d_y, followed, switching_margin):
+    mask = _candidate_mask(distance_m, newest_enu_m, oldest_enu_m, element_count, proximity_radius_m,
+                           min_elements, has_previous, d_x, d_y, followed)
+    scores = _candidate_scores(persistence, similarity, mask)
+    best = _first_best(scores, mask)
+    if best >= 0 and followed >= 0 and mask[followed] and scores[best] < scores[followed] + switching_margin:
+        best = followed
+    return mask, scores, best
 
 
 @kernel
 def _candidate_mask(distance_m, newest_enu_m, oldest_enu_m, element_count, proximity_radius_m, min_elements,
                     has_previous, d_x, d_y, followed):
+    """(i) beyond the proximity radius R^f; (ii) not moving towards the previous target d_i[k−1], i.e.
+    the newest element is not closer to it than the oldest (the followed drone is exempt; no previous
+    target, no test); (iii) at least `min_elements` history elements."""
     mask = np.zeros(distance_m.shape[0], dtype=np.bool_)
     for j in range(distance_m.shape[0]):
         if not (distance_m[j] > proximity_radius_m and element_count[j] >= min_elements):   # (i), (iii)
@@ -52,13 +81,6 @@ def _candidate_mask(distance_m, newest_enu_m, oldest_enu_m, element_count, proxi
     return mask
 
 
-def candidate_scores(persistence: np.ndarray, similarity: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """γ_ij + Σ_{l∈T\\j} σ_ijl for every track j (meaningful where `mask`); eq. (2)'s objective.
-    `similarity` has a zero diagonal, so the sum over T already leaves j out."""
-    return _candidate_scores(np.asarray(persistence, dtype=float), np.asarray(similarity, dtype=float),
-                             np.asarray(mask, dtype=np.bool_))
-
-
 @kernel
 def _candidate_scores(persistence, similarity, mask):
     scores = np.empty(persistence.shape[0])
@@ -69,20 +91,6 @@ def _candidate_scores(persistence, similarity, mask):
                 similar += similarity[j, l]
         scores[j] = persistence[j] + similar
     return scores
-
-
-def select_target(track_ids: tuple[int, ...], scores: np.ndarray, mask: np.ndarray,
-                  current_id: int | None, switching_margin: float) -> int | None:
-    """j* = argmax over T_i[k] (eq. (2)), keeping the current target unless another beats it by the
-    switching margin (plain argmax with margin 0). None when T_i[k] is empty."""
-    best = _first_best(np.asarray(scores, dtype=float), np.asarray(mask, dtype=np.bool_))
-    if best < 0:
-        return None
-    if current_id is not None and current_id in track_ids:
-        current = track_ids.index(current_id)
-        if mask[current] and scores[best] < scores[current] + switching_margin:
-            return current_id
-    return track_ids[best]
 
 
 @kernel

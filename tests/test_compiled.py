@@ -46,7 +46,16 @@ def mask_args(rng):
 
 
 def score_args(rng):
-    n = int(rng.integers(0, 10))
+    return score_args_of(rng, int(rng.integers(0, 10)))
+
+
+def choose_args(rng):
+    mask = mask_args(rng)
+    n = mask[0].shape[0]
+    return (*mask[:4], *score_args_of(rng, n)[:2], *mask[4:], float(rng.choice([0.0, 0.3])))
+
+
+def score_args_of(rng, n):
     return rng.uniform(-1, 1, n), rng.uniform(-1, 1, (n, n)), rng.random(n) < 0.6
 
 
@@ -96,6 +105,7 @@ KERNELS = [
     (target_selection._candidate_mask, mask_args),
     (target_selection._candidate_scores, score_args),
     (target_selection._first_best, best_args),
+    (target_selection._choose, choose_args),
     (path_metrics._path_steps, path_steps_args),
     (path_metrics._path_persistence, persistence_args),
     (path_metrics._path_straightness, straightness_args),

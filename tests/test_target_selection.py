@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from pacnav_onboard.target_selection import CandidateInputs, candidate_mask, candidate_scores, select_target
+from pacnav_onboard.target_selection import CandidateInputs, choose_target
 
 
 def inputs(distance, newest, oldest, counts):
@@ -10,43 +10,60 @@ def inputs(distance, newest, oldest, counts):
                            np.array(oldest, float), np.array(counts))
 
 
+def choose(candidates, previous=None, followed=None, persistence=None, similarity=None, margin=0.0):
+    n = len(candidates.track_ids)
+    gamma = np.zeros(n) if persistence is None else np.array(persistence, float)
+    sigma = np.zeros((n, n)) if similarity is None else np.array(similarity, float)
+    return choose_target(candidates, gamma, sigma, 4.0, 3, previous, followed, margin)
+
+
+def mask(*args, **kwargs):
+    return choose(*args, **kwargs).mask.tolist()
+
+
 def test_criterion_i_excludes_neighbours_within_proximity_radius():
-    mask = candidate_mask(inputs([3.9, 4.1], [[0, 0], [0, 0]], [[0, 0], [0, 0]], [5, 5]), 4.0, 3, None, None)
-    assert mask.tolist() == [False, True]
+    assert mask(inputs([3.9, 4.1], [[0, 0], [0, 0]], [[0, 0], [0, 0]], [5, 5])) == [False, True]
 
 
 def test_criterion_iii_needs_three_elements():
-    mask = candidate_mask(inputs([6, 6], [[0, 0], [0, 0]], [[0, 0], [0, 0]], [2, 3]), 4.0, 3, None, None)
-    assert mask.tolist() == [False, True]
+    assert mask(inputs([6, 6], [[0, 0], [0, 0]], [[0, 0], [0, 0]], [2, 3])) == [False, True]
 
 
 def test_criterion_ii_excludes_drones_converging_on_previous_target():
     previous = np.array([10.0, 0.0])
     # track 10 moved from x=0 to x=5 (closer to the previous target): excluded; 11 moved away: kept
-    mask = candidate_mask(inputs([6, 6], [[5, 0], [0, 5]], [[0, 0], [0, 3]], [5, 5]), 4.0, 3, previous, None)
-    assert mask.tolist() == [False, True]
+    assert mask(inputs([6, 6], [[5, 0], [0, 5]], [[0, 0], [0, 3]], [5, 5]), previous) == [False, True]
 
 
 def test_criterion_ii_exempts_the_followed_drone():
     previous = np.array([10.0, 0.0])
-    mask = candidate_mask(inputs([6, 6], [[5, 0], [0, 5]], [[0, 0], [0, 3]], [5, 5]), 4.0, 3, previous, 10)
-    assert mask.tolist() == [True, True]
+    assert mask(inputs([6, 6], [[5, 0], [0, 5]], [[0, 0], [0, 3]], [5, 5]), previous, followed=10) == [True, True]
+
+
+STILL = [[0, 0]] * 3
 
 
 def test_scores_sum_similarity_over_other_candidates_only():
-    gamma = np.array([0.5, 0.2, 0.9])
-    sigma = np.array([[0, 0.5, 0.4], [0.5, 0, 0.3], [0.4, 0.3, 0]])
-    mask = np.array([True, True, False])
-    scores = candidate_scores(gamma, sigma, mask)
-    assert np.allclose(scores[:2], [0.5 + 0.5, 0.2 + 0.5])
+    gamma = [0.5, 0.2, 0.9]
+    sigma = [[0, 0.5, 0.4], [0.5, 0, 0.3], [0.4, 0.3, 0]]
+    choice = choose(inputs([6, 6, 1], STILL, STILL, [5, 5, 5]), persistence=gamma, similarity=sigma)
+    assert choice.mask.tolist() == [True, True, False]     # 12 is within the proximity radius
+    assert np.allclose(choice.scores[:2], [0.5 + 0.5, 0.2 + 0.5])
+    assert choice.row == 0
 
 
 def test_argmax_and_switching_margin():
-    ids = (10, 11, 12)
-    scores = np.array([1.0, 1.2, 5.0])
-    mask = np.array([True, True, False])
-    assert select_target(ids, scores, mask, None, 0.0) == 11
-    assert select_target(ids, scores, mask, 10, 0.0) == 11            # plain argmax switches
-    assert select_target(ids, scores, mask, 10, 0.3) == 10            # 0.2 better is within the margin
-    assert select_target(ids, np.array([1.0, 1.5, 5.0]), mask, 10, 0.3) == 11
-    assert select_target(ids, scores, np.zeros(3, bool), 10, 0.3) is None
+    candidates = inputs([6, 6, 1], STILL, STILL, [5, 5, 5])     # 12 scores best but is no candidate
+    ids = candidates.track_ids
+
+    def chosen(gamma, followed=None, margin=0.0):
+        row = choose(candidates, followed=followed, persistence=gamma, margin=margin).row
+        return ids[row] if row >= 0 else None
+
+    assert chosen([1.0, 1.2, 5.0]) == 11
+    assert chosen([1.0, 1.2, 5.0], followed=10) == 11                # plain argmax switches
+    assert chosen([1.0, 1.2, 5.0], followed=10, margin=0.3) == 10    # 0.2 better is within the margin
+    assert chosen([1.0, 1.5, 5.0], followed=10, margin=0.3) == 11
+    assert chosen([1.0, 1.0, 5.0]) == 10                             # the first on a tie
+    nobody = inputs([1, 1, 1], STILL, STILL, [5, 5, 5])
+    assert choose(nobody, followed=10, margin=0.3).row == -1
