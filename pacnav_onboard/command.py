@@ -9,19 +9,37 @@ import numpy as np
 from .compiled import kernel
 
 
-def saturate(vector: np.ndarray, limit: float) -> np.ndarray:
-    """Scale `vector` down to norm `limit`; non-finite vectors become zero (never fly on NaN)."""
-    norm = math.sqrt(float(vector @ vector))
+def saturate(vector_enu: np.ndarray, limit: float) -> np.ndarray:
+    """Scale a horizontal vector (2,) down to norm `limit`; a non-finite one becomes zero (never fly on NaN)."""
+    return np.array(_saturated(float(vector_enu[0]), float(vector_enu[1]), float(limit)))
+
+
+def horizontal_command(navigation_enu_m_s: np.ndarray, avoidance_enu_m_s: np.ndarray, previous_enu_m_s: np.ndarray,
+                       max_speed_m_s: float, max_accel_m_s2: float, dt_s: float) -> tuple[float, float]:
+    """u[k] = sat(n + c) (eq. (3)), then its change from u[k−1] bounded by a_max·dt (PX4 does not smooth
+    velocity steps; a_max = 0 or dt = 0 leaves it unbounded) and saturated again."""
+    return _horizontal_command(float(navigation_enu_m_s[0]), float(navigation_enu_m_s[1]),
+                               float(avoidance_enu_m_s[0]), float(avoidance_enu_m_s[1]), float(previous_enu_m_s[0]),
+                               float(previous_enu_m_s[1]), float(max_speed_m_s), float(max_accel_m_s2), float(dt_s))
+
+
+@kernel
+def _saturated(x, y, limit):
+    norm = math.sqrt(x * x + y * y)
     if not math.isfinite(norm):
-        return np.zeros_like(vector)
-    return vector * (limit / norm) if norm > limit else vector
+        return 0.0, 0.0
+    if norm > limit:
+        return x * (limit / norm), y * (limit / norm)
+    return x, y
 
 
-def limit_change(command: np.ndarray, previous: np.ndarray, max_accel_m_s2: float, dt_s: float) -> np.ndarray:
-    """Bound ‖u[k] − u[k−1]‖ by a_max·dt (PX4 does not smooth velocity steps); 0 disables it."""
-    if max_accel_m_s2 <= 0.0 or dt_s <= 0.0:
-        return command
-    return previous + saturate(command - previous, max_accel_m_s2 * dt_s)
+@kernel
+def _horizontal_command(n_x, n_y, c_x, c_y, previous_x, previous_y, max_speed_m_s, max_accel_m_s2, dt_s):
+    u_x, u_y = _saturated(n_x + c_x, n_y + c_y, max_speed_m_s)
+    if max_accel_m_s2 > 0.0 and dt_s > 0.0:
+        change_x, change_y = _saturated(u_x - previous_x, u_y - previous_y, max_accel_m_s2 * dt_s)
+        u_x, u_y = previous_x + change_x, previous_y + change_y
+    return _saturated(u_x, u_y, max_speed_m_s)
 
 
 def vertical_speed(altitude_m: float, target_altitude_m: float, gain_per_s: float, max_speed_m_s: float) -> float:

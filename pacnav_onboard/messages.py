@@ -19,16 +19,12 @@ import numpy as np
 def frozen_array(value, shape: tuple[int | None, ...], name: str, dtype=np.float64) -> np.ndarray:
     """Return `value` as a read-only array of `shape` (None = any length), or raise naming `name`."""
     array = np.array(value, dtype=dtype, copy=True, order="C")   # C order: one layout for the kernels
-    # a plain loop: values are built for every drone at every tick, and a generator costs more than the copy
-    matches = array.ndim == len(shape)
-    if matches:
-        for expected, actual in zip(shape, array.shape):
-            if expected is not None and expected != actual:
-                matches = False
-    if not matches:
+    # Values are built for every drone at every tick: the exact-match test spares the loop most of the time.
+    if array.shape != shape and (array.ndim != len(shape) or any(
+            expected is not None and expected != actual for expected, actual in zip(shape, array.shape))):
         expected = "(" + ", ".join("n" if s is None else str(s) for s in shape) + ")"
         raise ValueError(f"{name}: expected shape {expected}, got {array.shape}")
-    array.flags.writeable = False
+    array.setflags(write=False)
     return array
 
 
@@ -183,7 +179,7 @@ class TrackSet:
         _set(value, "track_ids", track_ids)
         for name, column in zip(("t_s", "position_enu_m", "velocity_enu_m_s", "position_covariance_m2",
                                  "identities", "last_update_s"), columns):
-            column.flags.writeable = False
+            column.setflags(write=False)
             _set(value, name, column)
         return value
 

@@ -14,7 +14,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .avoidance import avoidance_vector
-from .command import heading, limit_change, saturate, vertical_speed
+from .command import heading, horizontal_command, vertical_speed
 from .messages import DetectionFrame, OwnState, Scan, TrackSet, VelocityCommand
 from .navigator import NavigationContext, Navigator
 from .pacnav import PacnavNavigator
@@ -101,9 +101,10 @@ class Pipeline:
         c = avoidance_vector(p, obstacles, self.previous_command_enu_m_s, s.safety_radius_m,
                              s.influence_radius_m, s.avoidance_gain, s.clamp_clearance_m,
                              s.repulsion_below_speed_m_s)
-        u = saturate(decision.navigation_enu_m_s + c, s.max_speed_m_s)
         dt = 0.0 if self.previous_t_s is None else now_s - self.previous_t_s
-        u = saturate(limit_change(u, self.previous_command_enu_m_s, s.max_accel_m_s2, dt), s.max_speed_m_s)
+        u_x, u_y = horizontal_command(decision.navigation_enu_m_s, c, self.previous_command_enu_m_s, s.max_speed_m_s,
+                                      s.max_accel_m_s2, dt)
+        u = np.array([u_x, u_y])
         vz = vertical_speed(float(own_state.position_enu_m[2]), s.altitude_m, s.altitude_gain_per_s,
                             s.max_vertical_speed_m_s)
         yaw = heading(s.heading_mode, own_state.yaw_rad, u, neighbours - p)
@@ -115,7 +116,7 @@ class Pipeline:
         self.previous_command_enu_m_s = u
         self.previous_t_s = now_s
         return PipelineOutput(
-            VelocityCommand(np.array([u[0], u[1], vz]), yaw),
+            VelocityCommand([u_x, u_y, vz], yaw),
             Diagnostics(informed=self.goal_enu_m is not None, target_id=decision.target_id,
                         target_enu_m=decision.target_enu_m, target_switched=switched,
                         candidate_scores=decision.candidate_scores, track_count=len(tracks),

@@ -24,6 +24,13 @@ def close_neighbour_args(rng):
     return (*rng.normal(0, 1, 2), *rng.normal(0, 0.3, 2), points(rng, int(rng.integers(0, 12))), 1.0, 4.0)
 
 
+def command_args(rng):
+    n = rng.normal(0, 1.5, 2)
+    n[rng.random(2) < 0.05] = np.nan
+    return (*n, *rng.normal(0, 0.5, 2), *rng.normal(0, 0.8, 2), 1.0, float(rng.choice([0.0, 2.0])),
+            float(rng.choice([0.0, 0.05])))
+
+
 def bearing_args(rng):
     offsets = points(rng, int(rng.integers(0, 12)), nan_share=0.0)
     offsets[rng.random(len(offsets)) < 0.2] = 0.0          # neighbours on top of the drone
@@ -101,6 +108,7 @@ KERNELS = [
     (avoidance._avoidance_sum, avoidance_args),
     (navigation._scale_towards_close, close_neighbour_args),
     (command._mean_bearing, bearing_args),
+    (command._horizontal_command, command_args),
     (scan_obstacles._cluster_nearest, cluster_args),
     (target_selection._candidate_mask, mask_args),
     (target_selection._candidate_scores, score_args),

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from pacnav_onboard.avoidance import avoidance_vector
-from pacnav_onboard.command import heading, limit_change, saturate, vertical_speed
+from pacnav_onboard.command import heading, horizontal_command, saturate, vertical_speed
 from pacnav_onboard.messages import Scan
 from pacnav_onboard.navigation import informed_navigation, informed_slowdown, lookahead_point, uninformed_navigation
 from pacnav_onboard.scan_obstacles import scan_obstacles_enu
@@ -71,9 +71,13 @@ def test_saturation_and_non_finite_guard():
     assert np.allclose(saturate(np.array([np.nan, 1.0]), 1.0), [0.0, 0.0])
 
 
-def test_acceleration_limit_bounds_the_step():
-    u = limit_change(np.array([1.0, 0.0]), np.zeros(2), 2.0, 0.05)
-    assert np.allclose(u, [0.1, 0.0])
+def test_command_is_saturated_and_its_step_bounded_by_the_acceleration_limit():
+    n, c = np.array([1.5, 0.0]), np.array([0.0, 0.5])
+    assert np.allclose(horizontal_command(n, c, np.zeros(2), 1.0, 2.0, 0.05), [0.1 * 3 / 10**0.5, 0.1 / 10**0.5])
+    assert np.allclose(horizontal_command(n, c, np.zeros(2), 1.0, 0.0, 0.05), [3 / 10**0.5, 1 / 10**0.5])  # no limit
+    assert np.allclose(horizontal_command(n, c, np.zeros(2), 1.0, 2.0, 0.0), [3 / 10**0.5, 1 / 10**0.5])  # first tick
+    assert np.allclose(horizontal_command(n, c, np.array([0.9, 0.0]), 1.0, 100.0, 0.05), [3 / 10**0.5, 1 / 10**0.5])
+    assert horizontal_command(np.array([np.nan, 0.0]), c, np.array([0.5, 0.0]), 1.0, 2.0, 0.05) == (0.4, 0.0)
 
 
 def test_altitude_hold_and_heading():
