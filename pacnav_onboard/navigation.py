@@ -14,11 +14,17 @@ def lookahead_point(position_enu_m: np.ndarray, target_enu_m: np.ndarray, lookah
 
     Bounding it keeps K^n (a_n − p_i) below the speed limit near the swarm, so the slow-down factor of
     eq. (5) is not hidden by saturation."""
-    offset = target_enu_m - position_enu_m
-    distance = math.hypot(offset[0], offset[1])
+    return np.array(_lookahead(float(position_enu_m[0]), float(position_enu_m[1]), float(target_enu_m[0]),
+                               float(target_enu_m[1]), float(lookahead_m)))
+
+
+@kernel
+def _lookahead(p_x, p_y, t_x, t_y, lookahead_m):
+    o_x, o_y = t_x - p_x, t_y - p_y
+    distance = math.hypot(o_x, o_y)
     if distance <= lookahead_m or distance == 0.0:
-        return target_enu_m
-    return position_enu_m + offset * (lookahead_m / distance)
+        return t_x, t_y
+    return p_x + o_x * (lookahead_m / distance), p_y + o_y * (lookahead_m / distance)
 
 
 def informed_slowdown(neighbour_distances_m: np.ndarray, proximity_radius_m: float,
@@ -33,7 +39,9 @@ def informed_slowdown(neighbour_distances_m: np.ndarray, proximity_radius_m: flo
 def informed_navigation(position_enu_m: np.ndarray, goal_enu_m: np.ndarray, slowdown: float,
                         navigation_gain: float, lookahead_m: float) -> np.ndarray:
     """n_I = slowdown · K^n (a_n − p_i), eq. (5)."""
-    return slowdown * navigation_gain * (lookahead_point(position_enu_m, goal_enu_m, lookahead_m) - position_enu_m)
+    a_x, a_y = _lookahead(float(position_enu_m[0]), float(position_enu_m[1]), float(goal_enu_m[0]),
+                          float(goal_enu_m[1]), float(lookahead_m))
+    return slowdown * navigation_gain * np.array([a_x - position_enu_m[0], a_y - position_enu_m[1]])
 
 
 def uninformed_navigation(position_enu_m: np.ndarray, target_enu_m: np.ndarray, neighbours_enu_m: np.ndarray,
@@ -42,11 +50,18 @@ def uninformed_navigation(position_enu_m: np.ndarray, target_enu_m: np.ndarray, 
     """n_U = K^n (a_n − p_i) towards d_i[k], with the component pointing at each neighbour whose
     clearance δ = ‖p̌_ij − p_i‖ − r is below R^f scaled by (δ/R^f)^8, so a follower does not run into
     the drone ahead (reference behaviour; DESIGN.md §4)."""
-    n_x, n_y = (navigation_gain * (lookahead_point(position_enu_m, target_enu_m, lookahead_m)
-                                   - position_enu_m)).tolist()
     neighbours = np.ascontiguousarray(neighbours_enu_m, dtype=float).reshape(-1, 2)
-    return np.array(_scale_towards_close(n_x, n_y, float(position_enu_m[0]), float(position_enu_m[1]), neighbours,
-                                         float(safety_radius_m), float(proximity_radius_m)))
+    return np.array(_uninformed_navigation(
+        float(position_enu_m[0]), float(position_enu_m[1]), float(target_enu_m[0]), float(target_enu_m[1]),
+        neighbours, float(navigation_gain), float(lookahead_m), float(safety_radius_m), float(proximity_radius_m)))
+
+
+@kernel
+def _uninformed_navigation(p_x, p_y, t_x, t_y, neighbours, navigation_gain, lookahead_m, safety_radius_m,
+                           proximity_radius_m):
+    a_x, a_y = _lookahead(p_x, p_y, t_x, t_y, lookahead_m)
+    return _scale_towards_close(navigation_gain * (a_x - p_x), navigation_gain * (a_y - p_y), p_x, p_y, neighbours,
+                                safety_radius_m, proximity_radius_m)
 
 
 @kernel

@@ -6,9 +6,12 @@ acceleration limit, a yaw-rate limit and odometry drift. Pure functions of (stat
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from pacnav_onboard.compiled import kernel
 
 
 @dataclass(frozen=True)
@@ -42,8 +45,10 @@ def initial_state(position_world_m, yaw_rad: float = 0.0, origin_world_m=None) -
     return VehicleState(p, np.zeros(3), float(yaw_rad), origin, np.zeros(3))
 
 
+@kernel
 def wrap_angle(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi
+    """Angles (a float or an array of them) wrapped into [−π, π)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,22 +79,39 @@ def step_fleet(state: FleetState, velocity_cmds_enu_m_s, yaw_cmds_rad, dt_s: flo
     """`step` for every vehicle at once; a NaN yaw command (or a non-finite velocity command, replaced
     by zero) is handled per row as `step` handles None."""
     v_cmd = np.array(velocity_cmds_enu_m_s, dtype=float).reshape(-1, 3)
-    v_cmd[~np.all(np.isfinite(v_cmd), axis=1)] = 0.0
-    accel = (v_cmd - state.velocities_world_m_s) / max(params.time_constant_s, dt_s)
-    norm = np.linalg.norm(accel, axis=1, keepdims=True)
-    accel = accel * np.minimum(1.0, params.max_accel_m_s2 / np.maximum(norm, 1e-300))
-    velocities = state.velocities_world_m_s + accel * dt_s
-    positions = state.positions_world_m + 0.5 * (state.velocities_world_m_s + velocities) * dt_s
-    yaw_cmd = np.asarray(yaw_cmds_rad, dtype=float).reshape(-1)
-    max_turn = params.max_yaw_rate_rad_s * dt_s
-    turn = np.clip(wrap_angle(np.where(np.isfinite(yaw_cmd), yaw_cmd, state.yaws_rad) - state.yaws_rad),
-                   -max_turn, max_turn)
-    yaws = np.where(np.isfinite(yaw_cmd), wrap_angle(state.yaws_rad + turn), state.yaws_rad)
+    yaw_cmd = np.array(yaw_cmds_rad, dtype=float).reshape(-1)
+    positions, velocities, yaws = _step_dynamics(
+        state.positions_world_m, state.velocities_world_m_s, state.yaws_rad, v_cmd, yaw_cmd, float(dt_s),
+        float(params.time_constant_s), float(params.max_accel_m_s2), float(params.max_yaw_rate_rad_s * dt_s))
     drifts = state.drifts_m
     if params.drift_std_m_per_sqrt_s > 0 and rng is not None:
         noise = rng.normal(0.0, params.drift_std_m_per_sqrt_s * np.sqrt(dt_s), drifts.shape)
         drifts = drifts + noise * np.array([1, 1, 0])
     return FleetState(positions, velocities, yaws, state.origins_world_m, drifts)
+
+
+@kernel
+def _step_dynamics(positions, velocities, yaws, v_cmd, yaw_cmd, dt_s, time_constant_s, max_accel_m_s2, max_turn_rad):
+    """Per vehicle: v̇ = (v_cmd − v)/τ capped at a_max, trapezoidal position update, yaw turned towards
+    its command by at most `max_turn_rad` (a NaN command keeps the heading). Compiled: the runner calls
+    it every tick, and a handful of rows made it a chain of NumPy calls."""
+    n = positions.shape[0]
+    new_positions, new_velocities, new_yaws = np.empty((n, 3)), np.empty((n, 3)), yaws.copy()
+    lag = max(time_constant_s, dt_s)
+    accel = np.empty(3)
+    for i in range(n):
+        finite = math.isfinite(v_cmd[i, 0]) and math.isfinite(v_cmd[i, 1]) and math.isfinite(v_cmd[i, 2])
+        for d in range(3):
+            accel[d] = ((v_cmd[i, d] if finite else 0.0) - velocities[i, d]) / lag
+        norm = math.sqrt(accel[0] * accel[0] + accel[1] * accel[1] + accel[2] * accel[2])
+        scale = min(1.0, max_accel_m_s2 / max(norm, 1e-300))
+        for d in range(3):
+            new_velocities[i, d] = velocities[i, d] + accel[d] * scale * dt_s
+            new_positions[i, d] = positions[i, d] + 0.5 * (velocities[i, d] + new_velocities[i, d]) * dt_s
+        if math.isfinite(yaw_cmd[i]):
+            turn = min(max(wrap_angle(yaw_cmd[i] - yaws[i]), -max_turn_rad), max_turn_rad)
+            new_yaws[i] = wrap_angle(yaws[i] + turn)
+    return new_positions, new_velocities, new_yaws
 
 
 def step(state: VehicleState, velocity_cmd_enu_m_s, yaw_cmd_rad: float | None, dt_s: float,

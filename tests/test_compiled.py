@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from pacnav_onboard import avoidance, command, navigation, path_metrics, scan_obstacles, target_selection
+from sim_bridge import vehicles
 
 
 def points(rng, n, spread=4.0, nan_share=0.1):
@@ -29,6 +30,21 @@ def command_args(rng):
     n[rng.random(2) < 0.05] = np.nan
     return (*n, *rng.normal(0, 0.5, 2), *rng.normal(0, 0.8, 2), 1.0, float(rng.choice([0.0, 2.0])),
             float(rng.choice([0.0, 0.05])))
+
+
+def uninformed_args(rng):
+    return (*rng.normal(0, 1, 2), *rng.normal(0, 4, 2), points(rng, int(rng.integers(0, 12))), 1.2,
+            float(rng.choice([1.5, 100.0])), 1.0, 4.0)
+
+
+def dynamics_args(rng):
+    n = int(rng.integers(0, 12))
+    v_cmd = rng.normal(0, 2, (n, 3))
+    v_cmd[rng.random(n) < 0.1, 1] = np.nan
+    yaw_cmd = rng.uniform(-4, 4, n)
+    yaw_cmd[rng.random(n) < 0.2] = np.nan
+    return (rng.normal(0, 20, (n, 3)), rng.normal(0, 1, (n, 3)), rng.uniform(-np.pi, np.pi, n), v_cmd, yaw_cmd, 0.05,
+            float(rng.choice([0.0, 0.3])), 3.0, 0.075)
 
 
 def bearing_args(rng):
@@ -107,6 +123,7 @@ def similarity_args(rng):
 KERNELS = [
     (avoidance._avoidance_sum, avoidance_args),
     (navigation._scale_towards_close, close_neighbour_args),
+    (navigation._uninformed_navigation, uninformed_args),
     (command._mean_bearing, bearing_args),
     (command._horizontal_command, command_args),
     (scan_obstacles._cluster_nearest, cluster_args),
@@ -118,6 +135,7 @@ KERNELS = [
     (path_metrics._path_persistence, persistence_args),
     (path_metrics._path_straightness, straightness_args),
     (path_metrics._path_similarity, similarity_args),
+    (vehicles._step_dynamics, dynamics_args),
 ]
 
 
