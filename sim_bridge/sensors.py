@@ -24,13 +24,6 @@ from .world import Forest
 FALSE_ALARM_HEIGHT_STD_M = 0.3  # false detections scatter around the observer's height
 
 
-def world_to_body(vectors_world: np.ndarray, yaw_rad: np.ndarray) -> np.ndarray:
-    """Rotate rows of world ENU vectors into the body FLU frame of a level vehicle with the given yaw."""
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    x, y = vectors_world[..., 0], vectors_world[..., 1]
-    return np.stack([c * x + s * y, -s * x + c * y, vectors_world[..., 2]], axis=-1)
-
-
 def visible_pairs(forest: Forest, positions_world_m: np.ndarray, yaws_rad: np.ndarray,
                   spec: DetectionSpec) -> np.ndarray:
     """Directed (observer, target) pairs in range, inside the observer's field of view and, with
@@ -86,33 +79,66 @@ def detect(forest: Forest, positions_world_m: np.ndarray, yaws_rad: np.ndarray, 
     their relative position in the observer's body frame with isotropic Gaussian noise, plus Poisson
     false alarms uniform over the observed sector. Identities are the drone index when `spec.ids`;
     a false alarm then carries a random wrong identity (a mis-decoded blink code)."""
-    positions = np.asarray(positions_world_m, dtype=float)
-    yaws = np.asarray(yaws_rad, dtype=float)
+    positions = np.ascontiguousarray(positions_world_m, dtype=float)
+    yaws = np.ascontiguousarray(yaws_rad, dtype=float)
     n = len(positions)
     pairs = visible_pairs(forest, positions, yaws, spec)
     pairs = pairs[rng.random(len(pairs)) < spec.detection_prob]
-    rel_body = world_to_body(positions[pairs[:, 1]] - positions[pairs[:, 0]], yaws[pairs[:, 0]])
-    rel_body = rel_body + rng.normal(0.0, spec.position_noise_m, rel_body.shape)
+    noise = rng.normal(0.0, spec.position_noise_m, (len(pairs), 3))
 
     alarms = rng.poisson(spec.false_alarms_per_scan, n)
     owner = np.repeat(np.arange(n), alarms)
     half_fov = np.radians(spec.fov_deg) / 2
     bearing = rng.uniform(-half_fov, half_fov, len(owner))
     distance = spec.range_m * np.sqrt(rng.random(len(owner)))     # uniform over the sector's area
-    alarm_body = np.column_stack([distance * np.cos(bearing), distance * np.sin(bearing),
-                                  rng.normal(0.0, FALSE_ALARM_HEIGHT_STD_M, len(owner))])
-    alarm_ids = (owner + rng.integers(1, max(n, 2), len(owner))) % max(n, 1)
-
-    observer = np.concatenate([pairs[:, 0], owner])
-    body = np.vstack([rel_body, alarm_body])
-    ids = np.concatenate([pairs[:, 1], alarm_ids]) if spec.ids else np.full(len(observer), -1)
+    height = rng.normal(0.0, FALSE_ALARM_HEIGHT_STD_M, len(owner))
+    wrong_id = (owner + rng.integers(1, max(n, 2), len(owner))) % max(n, 1)
     # Shuffled within each frame: with anonymous detections the order must not give identities away.
-    order = np.lexsort((rng.random(len(observer)), observer))
-    body, ids = body[order], ids[order]
-    bounds = np.searchsorted(observer[order], np.arange(n + 1))
+    shuffle = rng.random(len(pairs) + len(owner))
+
+    body, ids, bounds = _frame_rows(positions, np.cos(yaws), np.sin(yaws), pairs, noise, owner,
+                                    distance * np.cos(bearing), distance * np.sin(bearing), height, wrong_id, shuffle)
+    if not spec.ids:
+        ids[:] = -1
     covariance = np.broadcast_to(np.eye(3) * spec.position_noise_m**2, (int(np.diff(bounds).max(initial=0)), 3, 3))
     return [DetectionFrame(t_s, body[lo:hi], covariance[:hi - lo], ids[lo:hi])
             for lo, hi in zip(bounds[:-1].tolist(), bounds[1:].tolist())]
+
+
+@kernel
+def _frame_rows(positions, cos_yaw, sin_yaw, pairs, noise, alarm_owner, alarm_x, alarm_y, alarm_z, alarm_id,
+                shuffle):
+    """Every drone's detections as rows of one array, grouped by observer and shuffled within each group
+    (by `shuffle`), with the group bounds: the true neighbours, relative position rotated into the
+    observer's body FLU frame plus noise, then the false alarms. Compiled: a frame per drone at 10 Hz
+    was dozens of NumPy calls on a few rows."""
+    n, detected = positions.shape[0], pairs.shape[0]
+    total = detected + alarm_owner.shape[0]
+    observer = np.empty(total, dtype=np.int64)
+    rows = np.empty((total, 3))
+    identity = np.empty(total, dtype=np.int64)
+    for r in range(detected):
+        i, j = pairs[r, 0], pairs[r, 1]
+        d_x, d_y = positions[j, 0] - positions[i, 0], positions[j, 1] - positions[i, 1]
+        rows[r, 0] = cos_yaw[i] * d_x + sin_yaw[i] * d_y + noise[r, 0]
+        rows[r, 1] = -sin_yaw[i] * d_x + cos_yaw[i] * d_y + noise[r, 1]
+        rows[r, 2] = positions[j, 2] - positions[i, 2] + noise[r, 2]
+        observer[r], identity[r] = i, j
+    for q in range(alarm_owner.shape[0]):
+        r = detected + q
+        rows[r, 0], rows[r, 1], rows[r, 2] = alarm_x[q], alarm_y[q], alarm_z[q]
+        observer[r], identity[r] = alarm_owner[q], alarm_id[q]
+    # by observer, then by the shuffle key: a stable counting sort of the rows in shuffle order
+    bounds = np.zeros(n + 1, dtype=np.int64)
+    for r in range(total):
+        bounds[observer[r] + 1] += 1
+    bounds = np.cumsum(bounds)
+    filled = bounds[:-1].copy()
+    order = np.empty(total, dtype=np.int64)
+    for r in np.argsort(shuffle, kind="mergesort"):
+        order[filled[observer[r]]] = r
+        filled[observer[r]] += 1
+    return rows[order], identity[order], bounds
 
 
 def beam_angles_rad(beams: int) -> np.ndarray:

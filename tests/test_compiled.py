@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pacnav_onboard import avoidance, command, navigation, path_metrics, scan_obstacles, target_selection
-from sim_bridge import vehicles
+from sim_bridge import sensors, vehicles
 
 
 def points(rng, n, spread=4.0, nan_share=0.1):
@@ -45,6 +45,16 @@ def dynamics_args(rng):
     yaw_cmd[rng.random(n) < 0.2] = np.nan
     return (rng.normal(0, 20, (n, 3)), rng.normal(0, 1, (n, 3)), rng.uniform(-np.pi, np.pi, n), v_cmd, yaw_cmd, 0.05,
             float(rng.choice([0.0, 0.3])), 3.0, 0.075)
+
+
+def frame_rows_args(rng):
+    n = int(rng.integers(0, 10))
+    yaws = rng.uniform(-np.pi, np.pi, n)
+    pairs = np.argwhere(rng.random((n, n)) < 0.5)
+    owner = np.repeat(np.arange(n), rng.poisson(0.5, n))
+    a = len(owner)
+    return (rng.normal(0, 10, (n, 3)), np.cos(yaws), np.sin(yaws), pairs, rng.normal(0, 0.1, (len(pairs), 3)),
+            owner, *rng.normal(0, 4, (3, a)), rng.integers(0, max(n, 1), a), rng.random(len(pairs) + a))
 
 
 def bearing_args(rng):
@@ -136,6 +146,7 @@ KERNELS = [
     (path_metrics._path_straightness, straightness_args),
     (path_metrics._path_similarity, similarity_args),
     (vehicles._step_dynamics, dynamics_args),
+    (sensors._frame_rows, frame_rows_args),
 ]
 
 
