@@ -261,17 +261,16 @@ class Tracker:
         now = _as_float(now_s)
         if math.isfinite(now):
             self._counters["tracks_deleted"] += self._delete_timed_out(now)
-        tracks, shown = self._tracks, self._tracks.is_confirmed
-        if not shown.any():
-            return NO_TRACKS
+        tracks = self._tracks
         lo = -(self._s.max_frame_age_s + self._s.delete_after_s)
         hi = self._s.delete_after_s + self._s.max_frame_age_s
         dt = min(max(now - self._filter_t_s, lo), hi) if math.isfinite(now) else 0.0
-        rows = shown.nonzero()[0]
-        pos, vel, cov, step = _extrapolate(tracks.x, tracks.P, rows, dt, self._accel_var)
+        rows, *columns = _extrapolate(tracks.x, tracks.P, tracks.is_confirmed, tracks.identity, tracks.last_update_s,
+                                      dt, self._filter_t_s, self._accel_var)
+        if rows.size == 0:
+            return NO_TRACKS
         # Rows are in track-id order already.
-        return TrackSet._of_fresh_arrays(tuple(tracks.track_id[rows].tolist()), step + self._filter_t_s, pos, vel,
-                                         cov, tracks.identity[rows], tracks.last_update_s[rows])
+        return TrackSet._of_fresh_arrays(tuple(tracks.track_id[rows].tolist()), *columns)
 
     # ------------------------------------------------------------------ validation
 
@@ -631,16 +630,18 @@ def _record_hits(hits, frames_seen, is_confirmed, updated, confirm_hits):
 
 
 @kernel
-def _extrapolate(x, P, rows, dt, accel_var):
-    """Positions, velocities and position covariances of the tracks at `rows` predicted by `dt`: the
-    position rows of F x and F P Fᵀ + Q for F = [[I, dt I], [0, I]] and the white-acceleration Q, and
-    per track the step actually taken (0 where the prediction is not finite, which cannot happen with
-    finite filters and a bounded step: then the track is shown as it is)."""
+def _extrapolate(x, P, is_confirmed, identity, last_update_s, dt, filter_t_s, accel_var):
+    """The confirmed tracks predicted by `dt`: their rows, and the `TrackSet` columns (time, position,
+    velocity, position covariance, identity, last update) in that order. The prediction is the position
+    rows of F x and F P Fᵀ + Q for F = [[I, dt I], [0, I]] and the white-acceleration Q; a track whose
+    prediction is not finite (impossible with finite filters and a bounded step) is shown as it is, at
+    the filter time."""
+    rows = np.flatnonzero(is_confirmed)
     m = rows.shape[0]
+    t_s = np.full(m, filter_t_s + dt)
     position = np.empty((m, 3))
     velocity = np.empty((m, 3))
     covariance = np.empty((m, 3, 3))
-    step = np.full(m, dt)
     q = 0.25 * accel_var * dt**4
     for r in range(m):
         k = rows[r]
@@ -661,8 +662,8 @@ def _extrapolate(x, P, rows, dt, accel_var):
         if not finite:
             position[r] = x[k, :3]
             covariance[r] = P[k, :3, :3]
-            step[r] = 0.0
-    return position, velocity, covariance, step
+            t_s[r] = filter_t_s
+    return rows, t_s, position, velocity, covariance, identity[rows], last_update_s[rows]
 
 
 @kernel
