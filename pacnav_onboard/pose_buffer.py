@@ -40,6 +40,8 @@ class PoseBuffer:
             return states[0].position_enu_m, states[0].yaw_rad
         if k == len(states):
             return states[-1].position_enu_m, states[-1].yaw_rad
+        if states[k].t_s == t_s:   # the common case in lock-step simulation; exact, where w = 1 may round
+            return states[k].position_enu_m, states[k].yaw_rad
         a, b = states[k - 1], states[k]
         w = (t_s - a.t_s) / (b.t_s - a.t_s)
         dyaw = (b.yaw_rad - a.yaw_rad + np.pi) % (2 * np.pi) - np.pi

@@ -132,3 +132,16 @@ def test_frames_from_the_future_are_rejected_and_do_not_block_real_ones():
         t = k * DT
         out = pipeline.step(own(t), [DetectionFrame.isotropic(t, [[5.0, 0, 0]], 0.05)], None, t)
     assert out.diagnostics.track_count == 1
+
+
+def test_pose_buffer_interpolates_between_poses_and_returns_a_stored_pose_exactly():
+    from pacnav_onboard.pose_buffer import PoseBuffer
+
+    poses = PoseBuffer()
+    for k, yaw in enumerate([3.0, -3.0, -2.9]):       # the yaw crosses ±π between the first two
+        poses.add(OwnState(0.1 * k, [0.1 * k, 1.0 / 3.0, 2.0], np.zeros(3), yaw))
+    position, yaw = poses.pose_at(0.05)
+    assert position.tolist() == pytest.approx([0.05, 1.0 / 3.0, 2.0]) and yaw == pytest.approx(3.0 + 0.5 * (2 * math.pi - 6.0))
+    position, yaw = poses.pose_at(0.1)
+    assert position.tolist() == [0.1, 1.0 / 3.0, 2.0] and yaw == -3.0
+    assert poses.pose_at(-1.0)[1] == 3.0 and poses.pose_at(9.0)[1] == -2.9   # clamped outside the buffer
