@@ -6,7 +6,12 @@ the metrics afterwards) timed from outside, after one short episode that loads t
 simulated time. Also reports the share of the wall time spent
 inside the drones' pipelines, the rest being the simulator (sensors, dynamics, bookkeeping).
 
-    .venv/bin/python benchmarks/bench_sim.py [--episodes K] [--counts 10 30 100] [--max-sim-s S]
+Each episode (a seed) is flown `--repeats` times. A shared virtual machine's speed drifts by up to 2×
+over minutes (the same episode's CPU time varies as much as its wall time), so the table gives the
+median over episodes of each episode's fastest repeat, the code's speed, beside the median of every
+run, what a user got on the machine as it was.
+
+    .venv/bin/python benchmarks/bench_sim.py [--episodes K] [--repeats R] [--counts 10 30 100] [--max-sim-s S]
 """
 
 from __future__ import annotations
@@ -54,6 +59,7 @@ def episode(scenario, seed: int) -> tuple[float, float, float, bool]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=5, help="episodes per swarm size (default 5)")
+    parser.add_argument("--repeats", type=int, default=3, help="runs of each episode (default 3)")
     parser.add_argument("--counts", type=int, nargs="+", default=[10, 30, 100], help="swarm sizes")
     parser.add_argument("--max-sim-s", type=float, default=20.0,
                         help="simulated time after which episodes of more than 10 drones are cut (default 20)")
@@ -67,18 +73,24 @@ def main() -> None:
     runner.run_episode(dataclasses.replace(base, run=dataclasses.replace(base.run, timeout_s=3.0)), args.seed)
     print(f"kernels ready after {time.perf_counter() - started:.1f} s (a 3 s episode, once per process)")
 
-    print(f"forest scenario, {args.episodes} episodes per size, seeds {args.seed}..{args.seed + args.episodes - 1}")
-    print("| drones | sim s / episode | wall s / episode | real-time factor (median) | min–max | in pipelines |")
-    print("|---:|---:|---:|---:|---:|---:|")
+    print(f"forest scenario, {args.episodes} episodes per size (seeds {args.seed}..{args.seed + args.episodes - 1}), "
+          f"each flown {args.repeats} times")
+    print("| drones | sim s / episode | wall s / episode (fastest repeat) | real-time factor, fastest repeat "
+          "(median) | min–max | median of every run | in pipelines |")
+    print("|---:|---:|---:|---:|---:|---:|---:|")
     for count in args.counts:
         timeout = base.run.timeout_s if count <= 10 else min(base.run.timeout_s, args.max_sim_s)
         scenario = dataclasses.replace(base, swarm=dataclasses.replace(base.swarm, count=count),
                                        run=dataclasses.replace(base.run, timeout_s=timeout))
-        rows = np.array([episode(scenario, args.seed + k)[:3] for k in range(args.episodes)])
-        sim, wall, share = rows.T
+        # runs[k, r] = (sim s, wall s, share in pipelines) of repeat r of episode k
+        runs = np.array([[episode(scenario, args.seed + k)[:3] for _ in range(args.repeats)]
+                         for k in range(args.episodes)])
+        fastest = runs[np.arange(args.episodes), np.argmin(runs[:, :, 1], axis=1)]
+        sim, wall, share = fastest.T
         factor = sim / wall
+        every = runs[:, :, 0] / runs[:, :, 1]
         print(f"| {count} | {np.median(sim):.1f} | {np.median(wall):.2f} | **{np.median(factor):.1f}×** | "
-              f"{factor.min():.1f}–{factor.max():.1f} | {np.median(share):.0%} |", flush=True)
+              f"{factor.min():.1f}–{factor.max():.1f} | {np.median(every):.1f}× | {np.median(share):.0%} |", flush=True)
 
 
 if __name__ == "__main__":
