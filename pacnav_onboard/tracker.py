@@ -44,6 +44,9 @@ from .settings import TrackerSettings
 #: Reasons a detection (or a whole frame) is rejected; each is counted as ``rejected_<reason>``.
 REJECT_REASONS = ("time", "pose", "shape", "stale_frame", "nonfinite", "covariance", "range")
 
+#: The reasons that reject single detections, in the order `_accept_and_rotate` counts them.
+_DETECTION_REASONS = REJECT_REASONS[4:]
+
 #: Observer positions beyond this magnitude are treated as a broken pose, not as a place: no local
 #: autopilot frame spans a million kilometres, and the bound keeps every sum below float overflow.
 MAX_ABS_POSITION_M = 1e9
@@ -52,9 +55,9 @@ MAX_ABS_POSITION_M = 1e9
 #: cost (d² ≤ gate ≈ 16, |ln det S| ≲ 100); such assignments are discarded after the solver.
 _FORBIDDEN_COST = 1e9
 
-# Shared, hence read-only: no pairs.
-_NO_INDEX = np.zeros(0, dtype=np.intp)
-_NO_INDEX.flags.writeable = False
+#: No answer from the solver (yet), as `_process_frame` takes it: no row, no column. Shared but empty, so
+#: there is nothing in it to change; writable, as the solver's arrays are, so that the kernel sees one type.
+_UNSOLVED = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
 
 
 @dataclass(frozen=True)
@@ -83,7 +86,8 @@ class _Tracks:
 
     Rows are in ascending track id: survivors keep their order and new tracks, which get the next ids,
     are appended. All tracks share one filter time (`Tracker._filter_t_s`): every frame predicts all of
-    them to its time and starts new ones there.
+    them to its time and starts new ones there. A frame updates the columns in place (`_process_frame`)
+    and replaces them when tracks are deleted or started.
     """
 
     track_id: np.ndarray       # (n,) int64
@@ -108,14 +112,6 @@ class _Tracks:
         return (self.track_id, self.x, self.P, self.last_update_s, self.identity, self.hits, self.frames_seen,
                 self.is_confirmed)
 
-    def select(self, rows: np.ndarray) -> _Tracks:
-        """The tracks at `rows` (a boolean mask), as copies."""
-        return _Tracks(*(column[rows] for column in self._columns()))
-
-    def extend(self, other: _Tracks) -> _Tracks:
-        """These tracks followed by `other`'s."""
-        return _Tracks(*(np.concatenate([a, b]) for a, b in zip(self._columns(), other._columns())))
-
 
 class Tracker:
     """Global-nearest-neighbour multi-target tracker with M-of-N confirmation (DESIGN.md §5).
@@ -130,6 +126,7 @@ class Tracker:
         self._min_var = settings.min_position_std_m**2
         self._max_var = settings.max_range_m**2
         self._accel_var = settings.process_accel_std_m_s2**2
+        self._speed_var = settings.initial_speed_std_m_s**2
         self._tracks = _Tracks.empty(settings.confirm_window)
         self._filter_t_s = -math.inf  # the time every track's filter state refers to
         self._next_id = 1
@@ -182,72 +179,50 @@ class Tracker:
         of being mistaken for where it is now (a bias of speed × lateness); the process noise added on
         the way back only makes the covariance conservative. Older frames are refused untouched.
         """
-        n = self._row_count(frame)
         t_s = _as_float(getattr(frame, "t_s", math.nan))
         if not math.isfinite(t_s):
-            return self._reject_frame("time", n)
-        position, yaw = _as_pose(position_enu_m, yaw_rad)
-        if position is None:
-            return self._reject_frame("pose", n)
+            return self._reject_frame("time", frame)
+        pose = _as_pose(position_enu_m, yaw_rad)
+        if pose is None:
+            return self._reject_frame("pose", frame)
         arrays = _as_arrays(frame)
         if arrays is None:
-            return self._reject_frame("shape", n)
+            return self._reject_frame("shape", frame)
         if t_s < self._newest_s - self._s.max_frame_age_s:
-            return self._reject_frame("stale_frame", n)
+            return self._reject_frame("stale_frame", frame)
 
-        z_enu, r_enu, ids, rejected = self._accept_detections(*arrays, position, yaw)
-        accepted = int(z_enu.shape[0])
-        self._counters["frames_processed"] += 1
-        self._counters["accepted"] += accepted
-        for reason, count in rejected.items():
-            self._counters[f"rejected_{reason}"] += count
-
+        s = self._s
         deleted = self._delete_timed_out(t_s)
-        self._predict(t_s)
-
         tracks = self._tracks
-        ti, dj, allowed = self._associate(z_enu, r_enu, ids)
-        updated = np.zeros(len(tracks), dtype=bool)
-        if ti.size:
-            rows = slice(None) if ti.size == len(tracks) else ti  # `ti` is sorted and unique
-            tracks.x[rows], tracks.P[rows] = _kf_update(tracks.x[rows], tracks.P[rows], z_enu[dj], r_enu[dj])
-            tracks.last_update_s[rows] = np.maximum(tracks.last_update_s[rows], t_s)
-            if ids.max() >= 0:  # an unlabelled track adopts the identity it is seen with
-                own, seen = tracks.identity[rows], ids[dj]
-                tracks.identity[rows] = np.where((own < 0) & (seen >= 0), seen, own)
-            updated[rows] = True
-
-        # M-of-N bookkeeping for the tracks that existed before this frame.
-        m = self._s.confirm_hits
-        newly_confirmed, hopeless = _record_hits(tracks.hits, tracks.frames_seen, tracks.is_confirmed, updated, m)
-        if hopeless.any():
-            deleted += int(np.count_nonzero(hopeless))
-            tracks, updated = tracks.select(~hopeless), updated[~hopeless]
-
-        born = self._births(z_enu, r_enu, ids, ti, dj, allowed)
-        started = int(born.size)
-        if started:
-            tracks = tracks.extend(self._new_tracks(z_enu[born], r_enu[born], ids[born]))
-            updated = np.concatenate([updated, np.ones(started, dtype=bool)])
-            if m <= 1:
-                newly_confirmed += started
-
-        self._tracks = tracks
-        deleted += self._resolve_identity_duplicates(updated)
-        deleted += self._drop_nonfinite()
+        # All tracks share the filter time, hence one F and Q; without tracks there is no step to take
+        # (and the first one would be infinite).
+        step = t_s - self._filter_t_s if len(tracks) else 0.0
+        F, Q = self._model(step)
+        args = (*arrays, *pose, s.max_range_m, self._max_var, self._min_var, *tracks._columns(), step != 0.0, F, Q,
+                t_s, self._next_id, s.confirm_hits, self._gate_d2, self._speed_var)
+        (accepted, rejected_counts), problem, (columns, counts) = _process_frame(*args, _UNSOLVED)
+        if problem is not None:   # the gated pairs are not one-to-one: again, with the solver's answer
+            (accepted, rejected_counts), _, (columns, counts) = _process_frame(*args, linear_sum_assignment(problem))
+        if columns is not None:
+            self._tracks = _Tracks(*columns)
+        assigned, started, dropped, newly_confirmed, suppressed = counts
+        self._filter_t_s = t_s
+        self._next_id += started
         self._newest_s = max(self._newest_s, t_s)
 
-        self._counters["tracks_started"] += started
-        self._counters["tracks_confirmed"] += newly_confirmed
-        self._counters["tracks_deleted"] += deleted
-        return FrameReport(
-            accepted=accepted,
-            rejected={k: v for k, v in rejected.items() if v},
-            assigned=int(ti.size),
-            started=started,
-            deleted=deleted,
-            confirmed=newly_confirmed,
-        )
+        rejected = {reason: count for reason, count in zip(_DETECTION_REASONS, rejected_counts) if count}
+        deleted += dropped
+        counters = self._counters
+        counters["frames_processed"] += 1
+        counters["accepted"] += accepted
+        for reason, count in rejected.items():
+            counters[f"rejected_{reason}"] += count
+        counters["births_suppressed"] += suppressed
+        counters["tracks_started"] += started
+        counters["tracks_confirmed"] += newly_confirmed
+        counters["tracks_deleted"] += deleted
+        return FrameReport(accepted=accepted, rejected=rejected, assigned=assigned, started=started,
+                           deleted=deleted, confirmed=newly_confirmed)
 
     def confirmed(self, now_s: float) -> tuple[Track, ...]:
         """Confirmed tracks predicted to `now_s`, ordered by track id.
@@ -285,30 +260,13 @@ class Tracker:
         except Exception:  # noqa: BLE001 - any malformed frame counts as one rejected item
             return 1
 
-    def _reject_frame(self, reason: str, n: int) -> FrameReport:
-        """Refuse a whole frame: count it, leave every track as it was."""
+    def _reject_frame(self, reason: str, frame) -> FrameReport:
+        """Refuse a whole frame: count it and the detections it claims, leave every track as it was."""
+        n = self._row_count(frame)
         self._counters["frames_rejected"] += 1
         self._counters[f"rejected_{reason}"] += n
         return FrameReport(accepted=0, rejected={reason: n}, assigned=0, started=0, deleted=0,
                            frame_rejected=reason)
-
-    def _accept_detections(self, z_flu, cov_flu, ids, position, yaw):
-        """Validate each detection and move the good ones into the local ENU frame.
-
-        Returns ENU positions (k, 3), floored ENU covariances (k, 3, 3), identities (k,) and the
-        rejection counts by reason. A covariance is usable when it is finite, symmetric to rounding,
-        positive semi-definite, and no wider than the sensor range (a wider one carries no information
-        and would only swamp the sums).
-        """
-        z_enu, r_enu, reason = _accept_and_rotate(
-            np.ascontiguousarray(z_flu), np.ascontiguousarray(cov_flu), position[0], position[1], position[2], yaw,
-            self._s.max_range_m, self._max_var, self._min_var)
-        counts = np.bincount(reason, minlength=4).tolist()
-        rejected = {"nonfinite": counts[_NONFINITE], "covariance": counts[_COVARIANCE], "range": counts[_RANGE]}
-        if counts[_ACCEPTED] != reason.shape[0]:
-            keep = reason == _ACCEPTED
-            z_enu, r_enu, ids = z_enu[keep], r_enu[keep], ids[keep]
-        return z_enu, r_enu, ids, rejected
 
     # ------------------------------------------------------------------ filter
 
@@ -328,137 +286,14 @@ class Tracker:
         self._model_cache[dt] = (F, Q)
         return F, Q
 
-    def _predict(self, t_s: float) -> None:
-        """Predict every track to `t_s` (all tracks share the filter time, hence one F and Q)."""
-        dt = t_s - self._filter_t_s
-        if len(self._tracks) and dt != 0.0:
-            F, Q = self._model(dt)
-            self._tracks.x, self._tracks.P = _kf_predict(self._tracks.x, self._tracks.P, F, Q)
-        self._filter_t_s = t_s
-
-    def _new_tracks(self, z: np.ndarray, r: np.ndarray, ids: np.ndarray) -> _Tracks:
-        """Tentative tracks at the detections (at the filter time), at rest, with each detection's
-        position covariance and `initial_speed_std_m_s` on each velocity component (a neighbour's speed
-        is unknown at first sight, but bounded by what drones fly)."""
-        k = z.shape[0]
-        x = np.zeros((k, 6))
-        x[:, :3] = z
-        P = np.zeros((k, 6, 6))
-        P[:, :3, :3] = r
-        P[:, 3:, 3:] = np.eye(3) * self._s.initial_speed_std_m_s**2
-        hits = np.zeros((k, self._s.confirm_window), dtype=bool)
-        hits[:, -1] = True
-        track_id = np.arange(self._next_id, self._next_id + k, dtype=np.int64)
-        self._next_id += k
-        return _Tracks(track_id, x, P, np.full(k, self._filter_t_s), np.where(ids >= 0, ids, -1), hits,
-                       np.ones(k, dtype=np.int64), np.full(k, self._s.confirm_hits <= 1))
-
-    # ------------------------------------------------------------------ association
-
-    def _associate(self, z: np.ndarray, r: np.ndarray, ids: np.ndarray):
-        """Gate and assign; returns the assigned track and detection indices (two aligned arrays) and
-        the gate mask (None when there are no tracks or no detections)."""
-        n_t, n_d = len(self._tracks), z.shape[0]
-        if n_t == 0 or n_d == 0:
-            return _NO_INDEX, _NO_INDEX, None
-        allowed, cost = _gate(self._tracks.x, self._tracks.P, z, r, self._tracks.identity, ids, self._gate_d2)
-        ti, dj = allowed.nonzero()
-        if ti.size == 0:
-            return _NO_INDEX, _NO_INDEX, allowed
-        # When no track and no detection has a second allowed partner, the allowed pairs are the
-        # assignment (every other one would contain a forbidden pair); `ti` is sorted.
-        if (ti[1:] != ti[:-1]).all() and np.bincount(dj).max() <= 1:
-            return ti, dj, allowed
-        # Solve only over the rows and columns that have an allowed pair: a smaller problem, same answer.
-        rows, cols = np.unique(ti), np.unique(dj)
-        ri, ci = linear_sum_assignment(cost[np.ix_(rows, cols)])
-        ti, dj = rows[ri], cols[ci]
-        keep = allowed[ti, dj]
-        return ti[keep], dj[keep], allowed
-
-    def _births(self, z: np.ndarray, r: np.ndarray, ids: np.ndarray, ti: np.ndarray, dj: np.ndarray,
-                allowed: np.ndarray | None) -> np.ndarray:
-        """Indices of the detections that start tentative tracks, given the assigned pairs (`ti`, `dj`)
-        and the gate mask; counts the suppressed ones.
-
-        An unassigned detection starts a track unless it sits inside the gate of a track that was just
-        updated or of a detection that just started one: such a detection is far likelier a duplicate or
-        a reflection of that target than a second drone within the gate (drones keep a safety radius
-        apart), and starting a track from it would confirm a ghost on top of a real neighbour.
-        """
-        if dj.size == z.shape[0]:
-            return _NO_INDEX
-        free = np.ones(z.shape[0], dtype=bool)
-        free[dj] = False
-        if ti.size:
-            near = free & allowed[ti].any(axis=0)
-            self._counters["births_suppressed"] += int(np.count_nonzero(near))
-            free &= ~near
-        candidates = np.flatnonzero(free)
-        if candidates.size <= 1:
-            return candidates
-        # In detection order, each candidate is born unless it is the same target as one born before it.
-        same = self._same_targets(z[candidates], r[candidates], ids[candidates]).tolist()
-        born: list[int] = []
-        for k, row in enumerate(same):
-            if not any(row[b] for b in born):
-                born.append(k)
-        self._counters["births_suppressed"] += candidates.size - len(born)
-        return candidates[born]
-
-    def _same_targets(self, z: np.ndarray, r: np.ndarray, ids: np.ndarray) -> np.ndarray:
-        """(k, k) mask of the pairs of detections of one frame that fall in each other's gate
-        (S = R_a + R_b) with compatible identities, i.e. are better explained as one drone reported
-        twice. A singular S (only possible when `min_position_std_m`² underflows) gates nothing."""
-        a, b = np.triu_indices(z.shape[0], 1)
-        nu = z[b] - z[a]
-        s = r[a] + r[b]
-        try:
-            w = np.linalg.solve(s, nu[:, :, None])[:, :, 0]
-        except np.linalg.LinAlgError:
-            w = _solve_each(s, nu)
-        with np.errstate(invalid="ignore"):
-            inside = np.einsum("ki,ki->k", nu, w) <= self._gate_d2
-        compatible = (ids[a] < 0) | (ids[b] < 0) | (ids[a] == ids[b])
-        same = np.zeros((z.shape[0], z.shape[0]), dtype=bool)
-        same[a, b] = inside & compatible
-        return same | same.T
-
     # ------------------------------------------------------------------ track management
 
     def _delete_timed_out(self, t_s: float) -> int:
         """Delete the tracks not updated for more than `delete_after_s` before `t_s`; returns how many."""
-        timed_out = t_s - self._tracks.last_update_s > self._s.delete_after_s
-        if not timed_out.any():
-            return 0
-        self._tracks = self._tracks.select(~timed_out)
-        return int(np.count_nonzero(timed_out))
-
-    def _resolve_identity_duplicates(self, updated: np.ndarray) -> int:
-        """Identities are unique: when a confirmed track with identity k was updated in this frame, any
-        other track labelled k that was *not* updated is a stale copy (the target was re-acquired after a
-        jump the gate could not follow) and is deleted at once rather than coasting as a ghost. Tracks
-        labelled k that were all updated in the same frame are kept: the data then really shows two.
-        `updated` marks the tracks updated or started in this frame."""
-        identity = self._tracks.identity
-        fresh_confirmed = identity[updated & self._tracks.is_confirmed & (identity >= 0)]
-        if fresh_confirmed.size == 0:
-            return 0
-        stale = ~updated & (identity[:, None] == fresh_confirmed[None, :]).any(axis=1)
-        if not stale.any():
-            return 0
-        self._tracks = self._tracks.select(~stale)
-        return int(np.count_nonzero(stale))
-
-    def _drop_nonfinite(self) -> int:
-        """Last line of defence against NaN: a filter whose state stopped being finite is deleted."""
-        # A sum is non-finite when any term is (or when it overflows, which is just as broken).
-        with np.errstate(over="ignore", invalid="ignore"):
-            if math.isfinite(self._tracks.x.sum() + self._tracks.P.sum()):
-                return 0
-            finite = np.isfinite(self._tracks.x.sum(axis=1) + self._tracks.P.sum(axis=(1, 2)))
-        self._tracks = self._tracks.select(finite)
-        return int(np.count_nonzero(~finite))
+        columns, count = _without_timed_out(t_s, self._s.delete_after_s, *self._tracks._columns())
+        if columns is not None:
+            self._tracks = _Tracks(*columns)
+        return count
 
 
 # ---------------------------------------------------------------------- compiled kernels
@@ -466,18 +301,54 @@ class Tracker:
 # filterpy's `KalmanFilter` filters one target per object, and its per-call overhead (≈ 6 µs predict,
 # 20 µs update) times every neighbour of every drone is what made the swarm tracker too slow for the
 # 20 Hz loop and the Monte Carlo simulator; so did NumPy's per-call overhead on stacks of a few 3×3 and
-# 6×6 matrices. These are filterpy's `predict` and `update` equations (`KalmanFilter.predict` /
-# `.update`, Joseph form), and the gate, written as loops over the tracks and compiled
-# (`compiled.kernel`). tests/test_tracker.py checks them against `filterpy.kalman.KalmanFilter` track
-# by track.
-
-_ACCEPTED, _NONFINITE, _COVARIANCE, _RANGE = 0, 1, 2, 3   # verdicts of `_accept_and_rotate`
+# 6×6 matrices, and then the Python between a dozen small kernels. These are filterpy's `predict` and
+# `update` equations (`KalmanFilter.predict` / `.update`, Joseph form), the gate and the track
+# bookkeeping, written as loops over the tracks and compiled (`compiled.kernel`). A frame is one call,
+# `_process_frame`, unless its gated pairs are not already one-to-one: then the assignment solver runs
+# in Python and the frame is processed again with its answer. (Python calls only kernels that run on
+# every frame or every `confirmed`, so `pipeline.warm_up` compiles them all.) Every array a call
+# returns to Python costs about a third of a microsecond, which is why the tracks are updated in place
+# and new columns come back only when tracks are deleted or started. tests/test_tracker.py checks the
+# filter against `filterpy.kalman.KalmanFilter` track by track.
 
 
 @kernel
-def _accept_and_rotate(z_flu, cov_flu, p_x, p_y, p_z, yaw, max_range_m, max_var, min_var):
-    """Per detection: the verdict (`_ACCEPTED` or the rejection reason), and the position and floored
-    covariance rotated into the local ENU frame (meaningful where accepted).
+def _process_frame(z_flu, cov_flu, detection_ids, p_x, p_y, p_z, yaw, max_range_m, max_var, min_var,
+                   track_id, x, P, last_update_s, identity, hits, frames_seen, is_confirmed, predict, F, Q, t_s,
+                   next_id, confirm_hits, gate_d2, speed_var, solved):
+    """Steps 2 to 6 of the module docstring for one frame: the accepted detections in the local ENU frame
+    (`_accept_and_rotate`); the tracks (the columns of `_Tracks`) predicted by F and Q when `predict`
+    (`_kf_predict`) and gated (`_gate`); then their update and management (`_update_and_manage`, in
+    place) with the gated pairs as the assignment when they are one-to-one (`_sole_pairs`), else with
+    the solver's answer for this frame (`solved`, from `linear_sum_assignment` on the problem this
+    kernel returned for it; `_UNSOLVED` before that).
+
+    Returns the number of accepted detections with the counts of `_DETECTION_REASONS`; the solver's
+    problem (`_allowed_block`) when it has to assign — the tracks are then left as they were — else
+    None; and what `_update_and_manage` returned (None and zero counts when the solver has to assign)."""
+    z, R, ids, rejected = _accept_and_rotate(z_flu, cov_flu, detection_ids, p_x, p_y, p_z, yaw, max_range_m,
+                                             max_var, min_var)
+    x_prior, P_prior = _kf_predict(x, P, F, Q) if predict else (x, P)
+    allowed, cost = _gate(x_prior, P_prior, z, R, identity, ids, gate_d2)
+    if solved[0].shape[0]:
+        assignment = _solved_assignment(allowed, cost, solved)
+    else:
+        assignment, ambiguous = _sole_pairs(allowed)
+        if ambiguous:
+            return (z.shape[0], rejected), _allowed_block(allowed, cost)[2], (None, (0, 0, 0, 0, 0))
+    x[:] = x_prior
+    P[:] = P_prior
+    return (z.shape[0], rejected), None, _update_and_manage(
+        track_id, x, P, last_update_s, identity, hits, frames_seen, is_confirmed, z, R, ids, assignment, allowed,
+        t_s, next_id, confirm_hits, gate_d2, speed_var)
+
+
+@kernel
+def _accept_and_rotate(z_flu, cov_flu, ids, p_x, p_y, p_z, yaw, max_range_m, max_var, min_var):
+    """The accepted detections moved into the local ENU frame with the observer's pose — positions
+    (k, 3), floored covariances (k, 3, 3) and identities (k,), in frame order — and how many were
+    rejected for each of `_DETECTION_REASONS`: a non-finite position, an unusable covariance, a
+    position beyond `max_range_m`.
 
     A covariance is usable when it is finite, symmetric to rounding, positive semi-definite, and no
     wider than the sensor range (a wider one carries no information and would only swamp the sums).
@@ -486,14 +357,16 @@ def _accept_and_rotate(z_flu, cov_flu, p_x, p_y, p_z, yaw, max_range_m, max_var,
     n = z_flu.shape[0]
     z_enu = np.empty((n, 3))
     r_enu = np.empty((n, 3, 3))
-    verdict = np.zeros(n, dtype=np.int64)
+    ids_enu = np.empty(n, dtype=np.int64)
+    accepted, nonfinite, unusable, out_of_range = 0, 0, 0, 0
     c, s = math.cos(yaw), math.sin(yaw)
     rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     C = np.empty((3, 3))
+    scratch = np.empty((3, 3))
     for k in range(n):
         z0, z1, z2 = z_flu[k, 0], z_flu[k, 1], z_flu[k, 2]
         if not (math.isfinite(z0) and math.isfinite(z1) and math.isfinite(z2)):
-            verdict[k] = _NONFINITE
+            nonfinite += 1
             continue
         cov = cov_flu[k]
         scale, asymmetry, finite = 0.0, 0.0, True
@@ -504,42 +377,175 @@ def _accept_and_rotate(z_flu, cov_flu, p_x, p_y, p_z, yaw, max_range_m, max_var,
                 asymmetry = max(asymmetry, abs(cov[i, j] - cov[j, i]))
                 C[i, j] = 0.5 * (cov[i, j] + cov[j, i])
         if not finite or asymmetry > 1e-6 * scale + 1e-12:
-            verdict[k] = _COVARIANCE
+            unusable += 1
             continue
         # C − min_var·I positive definite: every eigenvalue is above the floor (so C is PSD and the
         # floor changes nothing), and λmax ≤ tr C. Only otherwise is the eigendecomposition needed.
         above_floor = _positive_definite(C[0, 0] - min_var, C[1, 0], C[1, 1] - min_var, C[2, 0], C[2, 1],
                                          C[2, 2] - min_var)
-        if above_floor and C[0, 0] + C[1, 1] + C[2, 2] <= max_var:
-            floored = C
-        else:
+        if not (above_floor and C[0, 0] + C[1, 1] + C[2, 2] <= max_var):
             w, v = np.linalg.eigh(C)
             if not (np.isfinite(w).all() and w[0] >= -1e-9 * max(w[2], 0.0) - 1e-15 and w[2] <= max_var):
-                verdict[k] = _COVARIANCE
+                unusable += 1
                 continue
-            floored = (v * np.maximum(w, min_var)) @ v.T
+            _sandwich(v, np.diag(np.maximum(w, min_var)), C, scratch)     # C floored: V max(Λ, min_var) Vᵀ
         if math.sqrt(z0 * z0 + z1 * z1 + z2 * z2) > max_range_m:
-            verdict[k] = _RANGE
+            out_of_range += 1
             continue
-        z_enu[k, 0] = c * z0 - s * z1 + p_x
-        z_enu[k, 1] = s * z0 + c * z1 + p_y
-        z_enu[k, 2] = z2 + p_z
-        r = rotation @ floored @ rotation.T
-        r_enu[k] = 0.5 * (r + r.T)
-    return z_enu, r_enu, verdict
+        z_enu[accepted, 0] = c * z0 - s * z1 + p_x
+        z_enu[accepted, 1] = s * z0 + c * z1 + p_y
+        z_enu[accepted, 2] = z2 + p_z
+        r = r_enu[accepted]
+        _sandwich(rotation, C, r, scratch)
+        for i in range(3):
+            for j in range(i):
+                r[i, j] = r[j, i] = 0.5 * (r[i, j] + r[j, i])
+        ids_enu[accepted] = ids[k]
+        accepted += 1
+    return z_enu[:accepted], r_enu[:accepted], ids_enu[:accepted], (nonfinite, unusable, out_of_range)
+
+
+@kernel
+def _cholesky(a00, a10, a11, a20, a21, a22):
+    """The Cholesky factor L (lower triangular, L Lᵀ = A) of the symmetric 3×3 matrix A with this lower
+    triangle, as (l00, l10, l11, l20, l21, l22), written out: for one 3×3 a LAPACK call costs more
+    than the arithmetic. A pivot that is not positive (A not positive definite, or NaN) gives NaN,
+    which spreads to l22."""
+    l00 = math.sqrt(a00) if a00 > 0.0 else math.nan
+    l10, l20 = a10 / l00, a20 / l00
+    d11 = a11 - l10 * l10
+    l11 = math.sqrt(d11) if d11 > 0.0 else math.nan
+    l21 = (a21 - l20 * l10) / l11
+    d22 = a22 - l20 * l20 - l21 * l21
+    l22 = math.sqrt(d22) if d22 > 0.0 else math.nan
+    return l00, l10, l11, l20, l21, l22
+
+
+@kernel
+def _whiten(L, v0, v1, v2):
+    """w = L⁻¹ v by forward substitution, for a factor L of `_cholesky` (so |w|² = vᵀ A⁻¹ v)."""
+    l00, l10, l11, l20, l21, l22 = L
+    w0 = v0 / l00
+    w1 = (v1 - l10 * w0) / l11
+    w2 = (v2 - l20 * w0 - l21 * w1) / l22
+    return w0, w1, w2
 
 
 @kernel
 def _positive_definite(a00, a10, a11, a20, a21, a22):
     """Whether the symmetric 3×3 matrix with this lower triangle has a Cholesky factor."""
-    if not a00 > 0.0:
-        return False
-    l10, l20 = a10 / math.sqrt(a00), a20 / math.sqrt(a00)
-    d11 = a11 - l10 * l10
-    if not d11 > 0.0:
-        return False
-    l21 = (a21 - l20 * l10) / math.sqrt(d11)
-    return a22 - l20 * l20 - l21 * l21 > 0.0
+    return _cholesky(a00, a10, a11, a20, a21, a22)[5] > 0.0
+
+
+@kernel
+def _innovation(x, P, z, R):
+    """The innovation ν = z − H x of detection z (covariance R) against a track (x, P), and its covariance
+    S = H P Hᵀ + R for H = [I 0], as tuples: ν, and S's lower triangle as `_cholesky` takes it. P is
+    symmetrised: the sandwich products leave it asymmetric by rounding, and the gate and the update must
+    factorise one and the same S. Only the position entries of x and P are read, so a detection's
+    position and covariance stand for the track it would start."""
+    nu = (z[0] - x[0], z[1] - x[1], z[2] - x[2])
+    S = (P[0, 0] + R[0, 0],
+         0.5 * (P[1, 0] + P[0, 1]) + R[1, 0], P[1, 1] + R[1, 1],
+         0.5 * (P[2, 0] + P[0, 2]) + R[2, 0], 0.5 * (P[2, 1] + P[1, 2]) + R[2, 1], P[2, 2] + R[2, 2])
+    return nu, S
+
+
+@kernel
+def _mahalanobis(nu, S, gate_d2):
+    """The squared Mahalanobis distance d² = νᵀ S⁻¹ ν and ln det S of an innovation (`_innovation`).
+
+    A cheap necessary test comes first: d² ≥ |ν|²/λmax(S) and λmax(S) ≤ tr S, so |ν|² > gate · tr S
+    cannot pass `gate_d2`; such a ν gets d² = inf. S is factorised by hand (`_cholesky`); one that is
+    not positive definite gives NaN. It runs for every pair and takes tuples, not array views: this
+    kernel divides, so it may raise and is not inlined, and every view passed to it cost tens of
+    nanoseconds a call."""
+    nu0, nu1, nu2 = nu
+    if not nu0 * nu0 + nu1 * nu1 + nu2 * nu2 <= gate_d2 * (S[0] + S[2] + S[5]):
+        return math.inf, math.inf
+    L = _cholesky(*S)
+    w0, w1, w2 = _whiten(L, nu0, nu1, nu2)
+    return w0 * w0 + w1 * w1 + w2 * w2, 2.0 * (math.log(L[0]) + math.log(L[2]) + math.log(L[5]))
+
+
+@kernel
+def _compatible(a, b):
+    """Whether two identities may belong to one drone: equal, or either unknown (negative)."""
+    return a < 0 or b < 0 or a == b
+
+
+@kernel
+def _gate(x, P, z, R, track_ids, detection_ids, gate_d2):
+    """The gate mask (tracks × detections) and the assignment cost of every pair.
+
+    A pair is allowed when its identities are compatible (`_compatible`) and its squared Mahalanobis
+    distance d² (`_mahalanobis`) is within the gate; its cost is d² + ln det S, the pair's negative
+    log-likelihood up to a constant (so a vague track does not win a detection from a sharp one just
+    because its d² is small); forbidden pairs cost `_FORBIDDEN_COST`."""
+    n_t, n_d = x.shape[0], z.shape[0]
+    allowed = np.zeros((n_t, n_d), dtype=np.bool_)
+    cost = np.full((n_t, n_d), _FORBIDDEN_COST)
+    for t in range(n_t):
+        for d in range(n_d):
+            if not _compatible(track_ids[t], detection_ids[d]):
+                continue
+            d2, logdet = _mahalanobis(*_innovation(x[t], P[t], z[d], R[d]), gate_d2)
+            if d2 <= gate_d2 and math.isfinite(logdet):   # a NaN d² fails the comparison
+                allowed[t, d] = True
+                cost[t, d] = d2 + logdet
+    return allowed, cost
+
+
+@kernel
+def _sole_pairs(allowed):
+    """Each track's detection (-1 for none) when no track and no detection has a second allowed
+    partner: the allowed pairs are then the assignment, since every other one would contain a
+    forbidden pair. Also returns whether some track or detection does have two (then the pairs
+    returned are not an assignment, and the solver must choose)."""
+    n_t, n_d = allowed.shape
+    assignment = np.full(n_t, -1, dtype=np.int64)
+    partnered = np.zeros(n_d, dtype=np.bool_)
+    ambiguous = False
+    for t in range(n_t):
+        for d in range(n_d):
+            if allowed[t, d]:
+                ambiguous = ambiguous or assignment[t] >= 0 or partnered[d]
+                assignment[t] = d
+                partnered[d] = True
+    return assignment, ambiguous
+
+
+@kernel
+def _allowed_block(allowed, cost):
+    """The tracks and the detections that have an allowed pair (indices: the rows and columns of the
+    gate mask) and their block of `cost`: the solver's problem, smaller than the whole and with the same
+    answer."""
+    n_t, n_d = allowed.shape
+    row_allowed = np.zeros(n_t, dtype=np.bool_)
+    column_allowed = np.zeros(n_d, dtype=np.bool_)
+    for t in range(n_t):
+        for d in range(n_d):
+            if allowed[t, d]:
+                row_allowed[t] = column_allowed[d] = True
+    rows, columns = np.flatnonzero(row_allowed), np.flatnonzero(column_allowed)
+    block = np.empty((rows.shape[0], columns.shape[0]))
+    for a in range(rows.shape[0]):
+        for b in range(columns.shape[0]):
+            block[a, b] = cost[rows[a], columns[b]]
+    return rows, columns, block
+
+
+@kernel
+def _solved_assignment(allowed, cost, solved):
+    """Each track's detection (-1 for none) in the solver's answer (`solved`: the rows and columns of
+    the `_allowed_block` problem it assigned), without the forbidden pairs it had to take."""
+    rows, columns, _ = _allowed_block(allowed, cost)
+    assignment = np.full(allowed.shape[0], -1, dtype=np.int64)
+    for a, b in zip(solved[0], solved[1]):
+        t, d = rows[a], columns[b]
+        if allowed[t, d]:
+            assignment[t] = d
+    return assignment
 
 
 @kernel
@@ -564,21 +570,28 @@ def _kf_update(x, P, z, R):
     """Kalman update of n tracks with position measurements H = [I 0]: x (n, 6), P (n, 6, 6), z (n, 3),
     R (n, 3, 3). Returns the posterior x and the Joseph-form P = (I-KH) P (I-KH)ᵀ + K R Kᵀ.
     Multiplying by H = [I 0] only selects (filterpy's products with its zeros and ones are exact), so H
-    appears as index ranges."""
+    appears as index ranges. S⁻¹ comes from the Cholesky factor of S (`_innovation`, `_cholesky`) as
+    L⁻ᵀ L⁻¹; a track whose S is not positive definite gets a NaN posterior, which `_update_and_manage`
+    deletes."""
     n = x.shape[0]
     x_out = x.copy()
     P_out = np.empty((n, 6, 6))
+    S_inv = np.empty((3, 3))
     K = np.empty((6, 3))
     I_KH = np.empty((6, 6))
     scratch = np.empty((6, 6))
     for k in range(n):
-        S_inv = np.linalg.inv(P[k, :3, :3] + R[k])              # (H P Hᵀ + R)⁻¹
+        y, S = _innovation(x[k], P[k], z[k], R[k])                # y = z - H x, S = H P Hᵀ + R
+        L = _cholesky(*S)
+        inv_L = (_whiten(L, 1.0, 0.0, 0.0), _whiten(L, 0.0, 1.0, 0.0), _whiten(L, 0.0, 0.0, 1.0))  # by column
+        for i in range(3):                                     # S⁻¹ = L⁻ᵀ L⁻¹
+            for j in range(3):
+                S_inv[i, j] = inv_L[i][0] * inv_L[j][0] + inv_L[i][1] * inv_L[j][1] + inv_L[i][2] * inv_L[j][2]
         for i in range(6):                                     # K = P Hᵀ S⁻¹
             for j in range(3):
                 K[i, j] = P[k, i, 0] * S_inv[0, j] + P[k, i, 1] * S_inv[1, j] + P[k, i, 2] * S_inv[2, j]
-        y0, y1, y2 = z[k, 0] - x[k, 0], z[k, 1] - x[k, 1], z[k, 2] - x[k, 2]   # y = z - H x
         for i in range(6):
-            x_out[k, i] += K[i, 0] * y0 + K[i, 1] * y1 + K[i, 2] * y2
+            x_out[k, i] += K[i, 0] * y[0] + K[i, 1] * y[1] + K[i, 2] * y[2]
             for j in range(6):
                 I_KH[i, j] = (1.0 if i == j else 0.0) - (K[i, j] if j < 3 else 0.0)
         _sandwich(I_KH, P[k], P_out[k], scratch)
@@ -588,22 +601,29 @@ def _kf_update(x, P, z, R):
 
 @kernel
 def _sandwich(M, C, out, scratch, accumulate=False):
-    """out = M C Mᵀ (or out += M C Mᵀ) for a square C, written out: the 6×6 products of one track cost
-    less as loops than as calls. `scratch` holds M C (at least M's shape)."""
+    """out = M C Mᵀ (or out += M C Mᵀ) for a square C and an M of at most 6×6, written out: the 6×6
+    products of one track cost less as loops than as calls. `scratch` holds M C (at least M's shape).
+    The loops run to 6, the state's size, and skip what lies outside M: with constant trip counts the
+    compiler unrolls them, which halves the time of the 6×6 products."""
     rows, inner = M.shape
-    MC = scratch[:rows, :inner]
-    for i in range(rows):
-        for j in range(inner):
-            total = 0.0
-            for m in range(inner):
-                total += M[i, m] * C[m, j]
-            MC[i, j] = total
-    for i in range(rows):
-        for j in range(rows):
-            total = 0.0
-            for m in range(inner):
-                total += MC[i, m] * M[j, m]
-            out[i, j] = out[i, j] + total if accumulate else total
+    for i in range(6):
+        if i < rows:
+            for j in range(6):
+                if j < inner:
+                    total = 0.0
+                    for m in range(6):
+                        if m < inner:
+                            total += M[i, m] * C[m, j]
+                    scratch[i, j] = total
+    for i in range(6):
+        if i < rows:
+            for j in range(6):
+                if j < rows:
+                    total = 0.0
+                    for m in range(6):
+                        if m < inner:
+                            total += scratch[i, m] * M[j, m]
+                    out[i, j] = out[i, j] + total if accumulate else total
 
 
 @kernel
@@ -630,6 +650,151 @@ def _record_hits(hits, frames_seen, is_confirmed, updated, confirm_hits):
         elif count + max(0, window - frames_seen[k]) < confirm_hits:
             hopeless[k] = True
     return confirmed, hopeless
+
+
+@kernel
+def _update_and_manage(track_id, x, P, last_update_s, identity, hits, frames_seen, is_confirmed, z, R, ids,
+                       assignment, allowed, t_s, next_id, confirm_hits, gate_d2, speed_var):
+    """Step 6 of the module docstring for one frame, on the tracks (the columns of `_Tracks`, x and P
+    predicted to the frame time `t_s`), which it updates in place, and the frame's accepted detections
+    (z, R, ids), given each track's detection (`assignment`, -1 for none) and the gate mask.
+
+    Assigned tracks are updated (`_kf_update`); an unlabelled track adopts the identity it is seen with.
+    Every track records the frame in its M-of-N window (`_record_hits`). Unassigned detections may start
+    tentative tracks (`_births`, `_with_new_tracks`). Deleted are the tentative tracks that can no longer
+    reach M hits, stale identity duplicates (`_stale_duplicates`) and, as the last line of defence
+    against NaN, every filter whose state stopped being finite.
+
+    Returns the new columns (None when every track kept its row and none started) and the counts
+    (assigned, started, deleted, newly confirmed, births suppressed)."""
+    n = x.shape[0]
+    rows = np.flatnonzero(assignment >= 0)
+    detections = assignment[rows]
+    x_post, P_post = _kf_update(x[rows], P[rows], z[detections], R[detections])
+    for a in range(rows.shape[0]):
+        t, d = rows[a], detections[a]
+        x[t], P[t] = x_post[a], P_post[a]
+        last_update_s[t] = max(last_update_s[t], t_s)   # a late frame must not make the track look older
+        if identity[t] < 0 and ids[d] >= 0:
+            identity[t] = ids[d]
+    updated = assignment >= 0
+    newly_confirmed, hopeless = _record_hits(hits, frames_seen, is_confirmed, updated, confirm_hits)
+
+    born, suppressed = _births(z, R, ids, assignment, allowed, gate_d2)
+    started = born.shape[0]
+    if started:
+        track_id, x, P, last_update_s, identity, hits, frames_seen, is_confirmed = _with_new_tracks(
+            track_id, x, P, last_update_s, identity, hits, frames_seen, is_confirmed, z[born], R[born], ids[born],
+            t_s, next_id, confirm_hits, speed_var)
+        updated = np.concatenate((updated, np.ones(started, dtype=np.bool_)))
+        hopeless = np.concatenate((hopeless, np.zeros(started, dtype=np.bool_)))
+        if confirm_hits <= 1:
+            newly_confirmed += started
+
+    stale = _stale_duplicates(identity, is_confirmed, updated)
+    keep = np.empty(n + started, dtype=np.bool_)
+    for k in range(n + started):
+        # The sum is non-finite when any term is (or when it overflows, which is just as broken).
+        keep[k] = not (hopeless[k] or stale[k]) and math.isfinite(x[k].sum() + P[k].sum())
+    deleted = n + started - np.count_nonzero(keep)
+    counts = (rows.shape[0], started, deleted, newly_confirmed, suppressed)
+    if not (started or deleted):
+        return None, counts
+    return _select(keep, track_id, x, P, last_update_s, identity, hits, frames_seen, is_confirmed), counts
+
+
+@kernel
+def _select(rows, track_id, x, P, last_update_s, identity, hits, frames_seen, is_confirmed):
+    """The columns of `_Tracks` at `rows` (a boolean mask), as copies."""
+    return (track_id[rows], x[rows], P[rows], last_update_s[rows], identity[rows], hits[rows], frames_seen[rows],
+            is_confirmed[rows])
+
+
+@kernel
+def _with_new_tracks(track_id, x, P, last_update_s, identity, hits, frames_seen, is_confirmed, z, R, ids, t_s,
+                     next_id, confirm_hits, speed_var):
+    """The columns followed by tentative tracks at the detections (z, R, ids), with the next ids from
+    `next_id`: at the filter time `t_s`, at rest, with each detection's position covariance and
+    `speed_var` on each velocity component (a neighbour's speed is unknown at first sight, but bounded by
+    what drones fly), one hit in the newest frame of their window, confirmed at once when M ≤ 1."""
+    k, window = z.shape[0], hits.shape[1]
+    x_new = np.zeros((k, 6))
+    P_new = np.zeros((k, 6, 6))
+    hits_new = np.zeros((k, window), dtype=np.bool_)
+    for b in range(k):
+        x_new[b, :3] = z[b]
+        P_new[b, :3, :3] = R[b]
+        for i in range(3, 6):
+            P_new[b, i, i] = speed_var
+        hits_new[b, window - 1] = True
+    return (np.concatenate((track_id, np.arange(next_id, next_id + k))), np.concatenate((x, x_new)),
+            np.concatenate((P, P_new)), np.concatenate((last_update_s, np.full(k, t_s))),
+            np.concatenate((identity, np.maximum(ids, -1))), np.concatenate((hits, hits_new)),
+            np.concatenate((frames_seen, np.ones(k, dtype=np.int64))),
+            np.concatenate((is_confirmed, np.full(k, confirm_hits <= 1, dtype=np.bool_))))
+
+
+@kernel
+def _births(z, R, ids, assignment, allowed, gate_d2):
+    """The detections that start tentative tracks (indices, ascending) and how many unassigned ones were
+    suppressed instead, given each track's detection (`assignment`, -1 for none) and the gate mask.
+
+    An unassigned detection starts a track unless it sits inside the gate of a track that was just
+    updated or of a detection that just started one: such a detection is far likelier a duplicate or
+    a reflection of that target than a second drone within the gate (drones keep a safety radius
+    apart), and starting a track from it would confirm a ghost on top of a real neighbour. Detections
+    are taken in frame order; a detection's gate is that of the track it starts (S = R_a + R_b,
+    `_innovation`), for compatible identities (`_compatible`)."""
+    n_t, n_d = allowed.shape
+    free = np.ones(n_d, dtype=np.bool_)
+    for t in range(n_t):
+        if assignment[t] >= 0:
+            free[assignment[t]] = False
+    born = np.empty(n_d, dtype=np.int64)
+    started, suppressed = 0, 0
+    for d in range(n_d):
+        if not free[d]:
+            continue
+        duplicate = False
+        for t in range(n_t):
+            duplicate = duplicate or (assignment[t] >= 0 and allowed[t, d])
+        for b in born[:started]:
+            if not duplicate and _compatible(ids[b], ids[d]):
+                duplicate = _mahalanobis(*_innovation(z[b], R[b], z[d], R[d]), gate_d2)[0] <= gate_d2
+        if duplicate:
+            suppressed += 1
+        else:
+            born[started] = d
+            started += 1
+    return born[:started], suppressed
+
+
+@kernel
+def _stale_duplicates(identity, is_confirmed, updated):
+    """The stale copies among the tracks (a mask). Identities are unique: when a confirmed track with
+    identity k was updated in this frame, any other track labelled k that was *not* updated is a stale
+    copy (the target was re-acquired after a jump the gate could not follow) and is deleted at once
+    rather than coasting as a ghost. Tracks labelled k that were all updated in the same frame are
+    kept: the data then really shows two. `updated` marks the tracks updated or started in this frame."""
+    n = identity.shape[0]
+    stale = np.zeros(n, dtype=np.bool_)
+    for a in range(n):
+        if updated[a] and is_confirmed[a] and identity[a] >= 0:
+            for b in range(n):
+                stale[b] = stale[b] or (not updated[b] and identity[b] == identity[a])
+    return stale
+
+
+@kernel
+def _without_timed_out(t_s, delete_after_s, track_id, x, P, last_update_s, identity, hits, frames_seen,
+                       is_confirmed):
+    """The columns of `_Tracks` without the tracks whose last update is more than `delete_after_s` before
+    `t_s` (None when there are none), and how many those are."""
+    timed_out = t_s - last_update_s > delete_after_s
+    count = np.count_nonzero(timed_out)
+    if count == 0:
+        return None, count
+    return _select(~timed_out, track_id, x, P, last_update_s, identity, hits, frames_seen, is_confirmed), count
 
 
 @kernel
@@ -667,56 +832,6 @@ def _extrapolate(x, P, rows, dt, accel_var):
     return position, velocity, covariance, step
 
 
-@kernel
-def _gate(x, P, z, R, track_ids, detection_ids, gate_d2):
-    """The gate mask (tracks × detections) and the assignment cost of every pair.
-
-    A pair is allowed when its identities do not differ and its squared Mahalanobis distance d² = νᵀ
-    S⁻¹ ν, S = H P Hᵀ + R, is within the gate; its cost is d² + ln det S, the pair's negative
-    log-likelihood up to a constant (so a vague track does not win a detection from a sharp one just
-    because its d² is small); forbidden pairs cost `_FORBIDDEN_COST`. A cheap necessary test comes
-    first: d² ≥ |ν|²/λmax(S) and λmax(S) ≤ tr S, so |ν|² > gate · tr S cannot pass. S is factorised by
-    hand (3×3 Cholesky); one that is not positive definite gates nothing."""
-    n_t, n_d = x.shape[0], z.shape[0]
-    allowed = np.zeros((n_t, n_d), dtype=np.bool_)
-    cost = np.full((n_t, n_d), _FORBIDDEN_COST)
-    S = np.empty((3, 3))
-    for t in range(n_t):
-        for d in range(n_d):
-            if track_ids[t] >= 0 and detection_ids[d] >= 0 and track_ids[t] != detection_ids[d]:
-                continue
-            nu0, nu1, nu2 = z[d, 0] - x[t, 0], z[d, 1] - x[t, 1], z[d, 2] - x[t, 2]
-            for i in range(3):
-                for j in range(3):
-                    S[i, j] = 0.5 * (P[t, i, j] + P[t, j, i]) + R[d, i, j]
-            if not nu0 * nu0 + nu1 * nu1 + nu2 * nu2 <= gate_d2 * (S[0, 0] + S[1, 1] + S[2, 2]):
-                continue
-            l00 = S[0, 0]
-            if not l00 > 0.0:
-                continue
-            l00 = math.sqrt(l00)
-            l10, l20 = S[1, 0] / l00, S[2, 0] / l00
-            l11 = S[1, 1] - l10 * l10
-            if not l11 > 0.0:
-                continue
-            l11 = math.sqrt(l11)
-            l21 = (S[2, 1] - l20 * l10) / l11
-            l22 = S[2, 2] - l20 * l20 - l21 * l21
-            if not l22 > 0.0:
-                continue
-            l22 = math.sqrt(l22)
-            # whitened innovation: solve L w = ν; d² = |w|², ln det S = 2 Σ ln diag L
-            w0 = nu0 / l00
-            w1 = (nu1 - l10 * w0) / l11
-            w2 = (nu2 - l20 * w0 - l21 * w1) / l22
-            d2 = w0 * w0 + w1 * w1 + w2 * w2
-            logdet = 2.0 * (math.log(l00) + math.log(l11) + math.log(l22))
-            if d2 <= gate_d2 and math.isfinite(logdet):   # a NaN d² fails the comparison
-                allowed[t, d] = True
-                cost[t, d] = d2 + logdet
-    return allowed, cost
-
-
 # ---------------------------------------------------------------------- helpers
 
 
@@ -728,38 +843,26 @@ def _as_float(value) -> float:
 
 
 def _as_pose(position, yaw):
-    """The observer pose as a finite (3,) array and a float, or (None, None) when unusable."""
+    """The observer pose as four floats (x, y, z, yaw), or None when unusable: not three positions within
+    `MAX_ABS_POSITION_M` (a NaN fails the comparison too) or a non-finite yaw."""
     try:
-        p = np.asarray(position, dtype=float).reshape(3)
-        y = float(yaw)
+        p_x, p_y, p_z = np.asarray(position, dtype=float).reshape(3).tolist()
+        yaw = float(yaw)
     except (TypeError, ValueError, OverflowError):
-        return None, None
-    if not all(math.isfinite(v) and abs(v) <= MAX_ABS_POSITION_M for v in p.tolist()) or not math.isfinite(y):
-        return None, None
-    return p, y
+        return None
+    if abs(p_x) <= MAX_ABS_POSITION_M and abs(p_y) <= MAX_ABS_POSITION_M and abs(p_z) <= MAX_ABS_POSITION_M \
+            and math.isfinite(yaw):
+        return p_x, p_y, p_z, yaw
+    return None
 
 
 def _as_arrays(frame):
-    """The frame's arrays with the shapes DetectionFrame promises, or None. DetectionFrame already
-    checks them; this guards against frames built by other means (duck-typed or mutated)."""
-    try:
-        z = np.asarray(frame.positions_flu_m, dtype=float)
-        c = np.asarray(frame.covariances_m2, dtype=float)
-        ids = np.asarray(frame.identities)
-        if z.ndim != 2 or z.shape[1] != 3 or c.shape != (z.shape[0], 3, 3) or ids.shape != (z.shape[0],):
-            return None
-        ids = ids.astype(np.int64)
-    except (TypeError, ValueError, OverflowError, AttributeError):
-        return None
-    return z, c, ids
-
-
-def _solve_each(s: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Per-system solve for the rare batch in which one S is singular; its row of the result is NaN."""
-    w = np.full(v.shape, math.nan)
-    for k in range(s.shape[0]):
+    """The frame's arrays as a DetectionFrame holds them (C-contiguous float64 and int64 of the shapes it
+    promises, read-only), or None. A DetectionFrame checked them on construction; a frame built by other
+    means (duck-typed) is checked by building one from it."""
+    if type(frame) is not DetectionFrame:
         try:
-            w[k] = np.linalg.solve(s[k], v[k])
-        except np.linalg.LinAlgError:
-            pass
-    return w
+            frame = DetectionFrame(frame.t_s, frame.positions_flu_m, frame.covariances_m2, frame.identities)
+        except (TypeError, ValueError, OverflowError, AttributeError):
+            return None
+    return frame.positions_flu_m, frame.covariances_m2, frame.identities
