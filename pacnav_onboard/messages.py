@@ -10,6 +10,7 @@ between the tracker, the pipeline and the telemetry without defensive copies.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
@@ -83,7 +84,7 @@ class Scan:
         _set(self, "angles_rad", angles)
         _set(self, "ranges_m", frozen_array(self.ranges_m, (angles.shape[0],), "ranges_m"))
         _set(self, "range_max_m", float(self.range_max_m))
-        if not np.isfinite(self.range_max_m) or self.range_max_m <= 0:
+        if not math.isfinite(self.range_max_m) or self.range_max_m <= 0:
             raise ValueError(f"range_max_m: must be finite and > 0, got {self.range_max_m}")
 
 
@@ -172,13 +173,16 @@ class TrackSet:
                    np.array([t.identity for t in tracks], dtype=np.int64), [t.last_update_s for t in tracks])
 
     @classmethod
-    def _of_fresh_arrays(cls, track_ids: tuple[int, ...], *columns: np.ndarray) -> TrackSet:
+    def _of_fresh_arrays(cls, track_ids: tuple[int, ...], t_s: np.ndarray, position_enu_m: np.ndarray,
+                         velocity_enu_m_s: np.ndarray, position_covariance_m2: np.ndarray, identities: np.ndarray,
+                         last_update_s: np.ndarray) -> TrackSet:
         """A set from arrays its caller has just allocated with the right shapes and dtypes and hands
         over (the tracker's kernels): they are frozen in place instead of checked and copied again."""
         value = object.__new__(cls)
         _set(value, "track_ids", track_ids)
-        for name, column in zip(("t_s", "position_enu_m", "velocity_enu_m_s", "position_covariance_m2",
-                                 "identities", "last_update_s"), columns):
+        for name, column in (("t_s", t_s), ("position_enu_m", position_enu_m), ("velocity_enu_m_s", velocity_enu_m_s),
+                             ("position_covariance_m2", position_covariance_m2), ("identities", identities),
+                             ("last_update_s", last_update_s)):
             column.setflags(write=False)
             _set(value, name, column)
         return value

@@ -240,12 +240,12 @@ class Tracker:
         lo = -(self._s.max_frame_age_s + self._s.delete_after_s)
         hi = self._s.delete_after_s + self._s.max_frame_age_s
         dt = min(max(now - self._filter_t_s, lo), hi) if math.isfinite(now) else 0.0
-        rows, *columns = _extrapolate(tracks.x, tracks.P, tracks.is_confirmed, tracks.identity, tracks.last_update_s,
-                                      dt, self._filter_t_s, self._accel_var)
-        if rows.size == 0:
+        ids, *columns = _extrapolate(tracks.track_id, tracks.x, tracks.P, tracks.is_confirmed, tracks.identity,
+                                     tracks.last_update_s, dt, self._filter_t_s, self._accel_var)
+        if ids.size == 0:
             return NO_TRACKS
         # Rows are in track-id order already.
-        return TrackSet._of_fresh_arrays(tuple(tracks.track_id[rows].tolist()), *columns)
+        return TrackSet._of_fresh_arrays(tuple(ids.tolist()), *columns)
 
     # ------------------------------------------------------------------ validation
 
@@ -795,8 +795,8 @@ def _without_timed_out(t_s, delete_after_s, track_id, x, P, last_update_s, ident
 
 
 @kernel
-def _extrapolate(x, P, is_confirmed, identity, last_update_s, dt, filter_t_s, accel_var):
-    """The confirmed tracks predicted by `dt`: their rows, and the `TrackSet` columns (time, position,
+def _extrapolate(track_id, x, P, is_confirmed, identity, last_update_s, dt, filter_t_s, accel_var):
+    """The confirmed tracks predicted by `dt`: their ids, and the `TrackSet` columns (time, position,
     velocity, position covariance, identity, last update) in that order. The prediction is the position
     rows of F x and F P Fᵀ + Q for F = [[I, dt I], [0, I]] and the white-acceleration Q; a track whose
     prediction is not finite (impossible with finite filters and a bounded step) is shown as it is, at
@@ -828,7 +828,7 @@ def _extrapolate(x, P, is_confirmed, identity, last_update_s, dt, filter_t_s, ac
             position[r] = x[k, :3]
             covariance[r] = P[k, :3, :3]
             t_s[r] = filter_t_s
-    return rows, t_s, position, velocity, covariance, identity[rows], last_update_s[rows]
+    return track_id[rows], t_s, position, velocity, covariance, identity[rows], last_update_s[rows]
 
 
 # ---------------------------------------------------------------------- helpers

@@ -15,6 +15,8 @@ from typing import Sequence
 
 import numpy as np
 
+from pacnav_onboard.compiled import kernel
+
 from .world import Forest
 
 METRICS_KEYS = (
@@ -149,9 +151,30 @@ def tree_collisions(times_s: np.ndarray, positions_m: np.ndarray, clearance_m: n
 
 def arrival_time(times_s: np.ndarray, positions_m: np.ndarray, goal_m, radius_m: float) -> float | None:
     """First time at which every drone is within `radius_m` of the goal, or None."""
-    inside = np.all(np.linalg.norm(positions_m - np.asarray(goal_m, dtype=float), axis=2) <= radius_m, axis=1)
-    hits = np.flatnonzero(inside)
-    return float(times_s[hits[0]]) if len(hits) else None
+    first = first_arrival(positions_m, goal_m, radius_m)
+    return float(times_s[first]) if first >= 0 else None
+
+
+def first_arrival(positions_m: np.ndarray, goal_m, radius_m: float) -> int:
+    """Index of the first instant of `positions_m` (T, N, 2) at which every drone is within `radius_m` of
+    the goal, −1 if none. The runner asks it after every tick, so it is one compiled pass."""
+    goal = np.asarray(goal_m, dtype=float)
+    return _first_arrival(np.ascontiguousarray(positions_m, dtype=float), float(goal[0]), float(goal[1]),
+                          float(radius_m))
+
+
+@kernel
+def _first_arrival(positions_m, goal_x, goal_y, radius_m):
+    for t in range(positions_m.shape[0]):
+        arrived = True
+        for i in range(positions_m.shape[1]):
+            d_x, d_y = positions_m[t, i, 0] - goal_x, positions_m[t, i, 1] - goal_y
+            if not d_x * d_x + d_y * d_y <= radius_m * radius_m:
+                arrived = False
+                break
+        if arrived:
+            return t
+    return -1
 
 
 def analyse_run(times_s: np.ndarray, positions_m: np.ndarray, forest: Forest, goal_m, arrival_radius_m: float,

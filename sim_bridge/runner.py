@@ -31,7 +31,7 @@ from pacnav_onboard.settings import OnboardConfig
 
 from . import sensors
 from .baselines import make_navigator
-from .metrics import RunOutcome, RunSummary, analyse_run, summarize
+from .metrics import RunOutcome, RunSummary, analyse_run, first_arrival, summarize
 from .scenario import Scenario
 from .vehicles import FleetState, VehicleParams, step_fleet
 from .world import World, make_world
@@ -134,7 +134,7 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
         frames = no_detections
         fleet = step_fleet(fleet, commands, yaw_commands, dt, params, odometry_rng)
         trajectory[k + 1] = fleet.positions_world_m[:, :2]
-        if np.all(np.sum((trajectory[k + 1] - goal) ** 2, axis=1) <= radius * radius):
+        if first_arrival(trajectory[k + 1:k + 2], goal, radius) == 0:
             last = k + 1
             break
 

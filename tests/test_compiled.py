@@ -10,7 +10,7 @@ from scipy.optimize import linear_sum_assignment
 from pacnav_onboard import avoidance, command, navigation, path_metrics, scan_obstacles, target_selection, tracker
 from pacnav_onboard.messages import DetectionFrame
 from pacnav_onboard.settings import TrackerSettings
-from sim_bridge import sensors, vehicles
+from sim_bridge import metrics, sensors, vehicles
 
 
 def points(rng, n, spread=4.0, nan_share=0.1):
@@ -58,6 +58,11 @@ def frame_rows_args(rng):
     a = len(owner)
     return (rng.normal(0, 10, (n, 3)), np.cos(yaws), np.sin(yaws), pairs, rng.normal(0, 0.1, (len(pairs), 3)),
             owner, *rng.normal(0, 4, (3, a)), rng.integers(0, max(n, 1), a), rng.random(len(pairs) + a))
+
+
+def arrival_args(rng):
+    t, n = int(rng.integers(0, 6)), int(rng.integers(0, 5))
+    return rng.normal(0, 2, (t, n, 2)), *rng.normal(0, 1, 2), 2.0
 
 
 def bearing_args(rng):
@@ -261,6 +266,7 @@ KERNELS = [
     (path_metrics._path_similarity, similarity_args),
     (vehicles._step_dynamics, dynamics_args),
     (sensors._frame_rows, frame_rows_args),
+    (metrics._first_arrival, arrival_args),
     (tracker._process_frame, tracker_kernel_args(
         lambda s: (*s.frame, *s.columns, *s.model, *s.management, s.solved))),
     (tracker._accept_and_rotate, tracker_kernel_args(lambda s: s.frame)),
@@ -280,8 +286,8 @@ KERNELS = [
     (tracker._stale_duplicates, tracker_kernel_args(lambda s: (s.identity, s.is_confirmed, s.updated))),
     (tracker._select, tracker_kernel_args(lambda s: (s.updated, *s.columns))),
     (tracker._without_timed_out, tracker_kernel_args(lambda s: (10.6, 1.0, *s.columns))),
-    (tracker._extrapolate, tracker_kernel_args(lambda s: (s.x, s.P, s.is_confirmed, s.identity, s.last_update_s, 0.3, 10.0,
-                                                            1.0))),
+    (tracker._extrapolate, tracker_kernel_args(lambda s: (s.track_id, s.x, s.P, s.is_confirmed, s.identity, s.last_update_s,
+                                                            0.3, 10.0, 1.0))),
     (tracker._sandwich, sandwich_args),
     (tracker._innovation, innovation_args),
     (tracker._mahalanobis, mahalanobis_args),
