@@ -27,6 +27,20 @@ def _lookahead(p_x, p_y, t_x, t_y, lookahead_m):
     return p_x + o_x * (lookahead_m / distance), p_y + o_y * (lookahead_m / distance)
 
 
+def horizontal_distances(positions_enu_m: np.ndarray, position_enu_m: np.ndarray) -> np.ndarray:
+    """Horizontal distance from `position_enu_m` to each row of `positions_enu_m` (n, 2 or 3)."""
+    return _horizontal_distances(np.ascontiguousarray(positions_enu_m, dtype=float),
+                                 float(position_enu_m[0]), float(position_enu_m[1]))
+
+
+@kernel
+def _horizontal_distances(positions, p_x, p_y):
+    distances = np.empty(positions.shape[0])
+    for k in range(positions.shape[0]):
+        distances[k] = math.hypot(positions[k, 0] - p_x, positions[k, 1] - p_y)
+    return distances
+
+
 def informed_slowdown(neighbour_distances_m: np.ndarray, proximity_radius_m: float,
                       min_normalised_speed: float) -> float:
     """max(V^m, 1 − Σ_j ‖p̌_ij − p_i‖ / (2 R^f |N_i|)) of eq. (5); V^m with no neighbours in view."""

@@ -8,11 +8,13 @@ a comparison between them measures only the choice of target and navigation vect
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Mapping, Protocol
 
 import numpy as np
 
 from .messages import TrackSet
+from .navigation import horizontal_distances
 from .path_history import PathHistories
 from .settings import PlannerSettings
 
@@ -34,6 +36,11 @@ class NavigationContext:
     def neighbours_enu_m(self) -> np.ndarray:
         """p̌_ij of every track, horizontal, (n, 2) (a read-only view)."""
         return self.tracks.position_enu_m[:, :2]
+
+    @cached_property
+    def neighbour_distances_m(self) -> np.ndarray:
+        """‖p̌_ij − p_i‖ of every track, horizontal, (n,)."""
+        return horizontal_distances(self.tracks.position_enu_m, self.position_enu_m)
 
 
 @dataclass(frozen=True, eq=False)

@@ -60,8 +60,7 @@ class PacnavNavigator:
         s = context.settings
         p = context.position_enu_m
         neighbours = context.neighbours_enu_m
-        offsets = neighbours - p
-        distances = np.hypot(offsets[:, 0], offsets[:, 1])
+        distances = context.neighbour_distances_m
 
         if context.goal_enu_m is not None:   # informed: f_ig = 1, eq. (5)
             slowdown = informed_slowdown(distances, s.proximity_radius_m, s.min_normalised_speed)

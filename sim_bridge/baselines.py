@@ -52,7 +52,7 @@ class NearestNavigator:
     def decide(self, context: NavigationContext) -> NavigationDecision:
         s = context.settings
         positions, _, ids = _neighbours(context)
-        distances = np.linalg.norm(positions - context.position_enu_m, axis=1)
+        distances = context.neighbour_distances_m
         if context.goal_enu_m is not None:
             return _informed_decision(context, distances)
         beyond = np.flatnonzero(distances > s.proximity_radius_m)

@@ -253,6 +253,7 @@ KERNELS = [
     (avoidance._avoidance_sum, avoidance_args),
     (navigation._scale_towards_close, close_neighbour_args),
     (navigation._uninformed_navigation, uninformed_args),
+    (navigation._horizontal_distances, lambda rng: (rng.normal(0, 5, (int(rng.integers(0, 12)), 3)), *rng.normal(0, 1, 2))),
     (command._mean_bearing, bearing_args),
     (command._horizontal_command, command_args),
     (scan_obstacles._cluster_nearest, cluster_args),
