@@ -335,20 +335,32 @@ def test_scan_seam_merges_the_obstacle_split_by_the_first_beam():
 def test_warm_up_leaves_nothing_to_compile_in_flight():
     """The service warms the pipeline up before its control loop: afterwards a simulated flight (every
     code path of a real one: frames, scans, confirmation, target choice, avoidance) must not compile
-    any kernel of the pipeline for a new argument type, which would stall a tick for seconds."""
+    any kernel of the pipeline for a new argument type, which would stall a tick for seconds. In a fresh
+    interpreter, as the service starts: here the tests above have already compiled many signatures."""
+    import json
+    import subprocess
+    import sys
     from pathlib import Path
 
-    from pacnav_onboard.compiled import KERNELS
-    from pacnav_onboard.pipeline import warm_up
-    from pacnav_onboard.settings import OnboardConfig
-    from sim_bridge.runner import run_episode
-    from sim_bridge.scenario import load_scenario
+    root = Path(__file__).resolve().parents[1]
+    script = f"""
+import json
+from pacnav_onboard.compiled import KERNELS
+from pacnav_onboard.pipeline import warm_up
+from pacnav_onboard.settings import OnboardConfig
+from sim_bridge.runner import run_episode
+from sim_bridge.scenario import load_scenario
 
-    warm_up(OnboardConfig())
-    pipeline_kernels = [k for k in KERNELS if k.py_func.__module__.startswith("pacnav_onboard")]
-    before = {k: set(k.signatures) for k in pipeline_kernels}
-    scenario = load_scenario(Path(__file__).resolve().parents[1] / "config" / "scenarios" / "small.toml")
-    result = run_episode(scenario, 3)
-    assert result.sim_time_s > 10.0
-    new = {k.py_func.__name__: set(k.signatures) - before[k] for k in pipeline_kernels if set(k.signatures) - before[k]}
-    assert not new, f"compiled in flight: {new}"
+warm_up(OnboardConfig())
+kernels = [k for k in KERNELS if k.py_func.__module__.startswith("pacnav_onboard")]
+before = {{k: set(k.signatures) for k in kernels}}
+result = run_episode(load_scenario({str(root / "config" / "scenarios" / "small.toml")!r}), 3)
+new = {{k.py_func.__name__: [str(s) for s in set(k.signatures) - before[k]] for k in kernels
+        if set(k.signatures) - before[k]}}
+print(json.dumps({{"sim_time_s": result.sim_time_s, "kernels": len(kernels), "new": new}}))
+"""
+    done = subprocess.run([sys.executable, "-c", script], cwd=root, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout.strip().splitlines()[-1])
+    assert report["sim_time_s"] > 10.0 and report["kernels"] > 20
+    assert not report["new"], f"compiled in flight: {report['new']}"
