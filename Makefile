@@ -22,7 +22,7 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_pipeline.py
-	$(PY) benchmarks/bench_sim.py --episodes 3
+	$(PY) benchmarks/bench_sim.py --episodes 5 --repeats 3
 	$(PY) benchmarks/bench_service.py --seconds 20
 
 clean:
