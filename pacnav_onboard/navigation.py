@@ -9,17 +9,12 @@ import numpy as np
 from .compiled import kernel
 
 
-def lookahead_point(position_enu_m: np.ndarray, target_enu_m: np.ndarray, lookahead_m: float) -> np.ndarray:
+@kernel
+def _lookahead(p_x, p_y, t_x, t_y, lookahead_m):
     """a_n: the point at most `lookahead_m` from p_i on the straight line to the target.
 
     Bounding it keeps K^n (a_n − p_i) below the speed limit near the swarm, so the slow-down factor of
     eq. (5) is not hidden by saturation."""
-    return np.array(_lookahead(float(position_enu_m[0]), float(position_enu_m[1]), float(target_enu_m[0]),
-                               float(target_enu_m[1]), float(lookahead_m)))
-
-
-@kernel
-def _lookahead(p_x, p_y, t_x, t_y, lookahead_m):
     o_x, o_y = t_x - p_x, t_y - p_y
     distance = math.hypot(o_x, o_y)
     if distance <= lookahead_m or distance == 0.0:

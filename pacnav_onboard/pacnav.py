@@ -75,15 +75,16 @@ class PacnavNavigator:
             CandidateInputs(ids, distances, h.steps.newest_enu_m, h.steps.oldest_enu_m, h.steps.element_count),
             h.persistence, h.similarity, s.proximity_radius_m, s.min_history_elements,
             self.previous_target_enu_m if apply_criterion_ii else None, followed, self.switching_margin)
-        # no candidates: keep following while still tracked
-        chosen = ids[choice.row] if choice.row >= 0 else followed
         candidate_report = {i: score for i, score, candidate in zip(ids, choice.scores.tolist(), choice.mask.tolist())
                             if candidate}
-        if chosen is None:                     # nobody to follow: hold position
+        row = choice.row
+        if row < 0 and followed is not None:   # no candidates: keep following while still tracked
+            row = ids.index(followed)
+        if row < 0:                            # nobody to follow: hold position
             self.target_id = None
             return NavigationDecision(np.zeros(2), None, None, candidate_report)
 
-        row = ids.index(chosen)
+        chosen = ids[row]
         # d_i[k] = [H_ij*]_1, eq. (1); a track kept before its first sample is aimed at directly
         target = h.steps.newest_enu_m[row] if h.steps.element_count[row] else neighbours[row]
         n = uninformed_navigation(p, target, neighbours, s.navigation_gain, s.lookahead_m,

@@ -328,7 +328,7 @@ def _process_frame(z_flu, cov_flu, detection_ids, p_x, p_y, p_z, yaw, max_range_
     x_prior, P_prior = _kf_predict(x, P, F, Q) if predict else (x, P)
     allowed, cost = _gate(x_prior, P_prior, z, R, identity, ids, gate_d2)
     if solved[0].shape[0]:
-        assignment = _solved_assignment(allowed, cost, solved)
+        assignment = _solved_assignment(allowed, solved)
     else:
         assignment, ambiguous = _sole_pairs(allowed)
         if ambiguous:
@@ -513,10 +513,9 @@ def _sole_pairs(allowed):
 
 
 @kernel
-def _allowed_block(allowed, cost):
-    """The tracks and the detections that have an allowed pair (indices: the rows and columns of the
-    gate mask) and their block of `cost`: the solver's problem, smaller than the whole and with the same
-    answer."""
+def _allowed_rows_columns(allowed):
+    """The tracks and the detections that have an allowed pair: indices of the gate mask's rows and
+    columns with a True."""
     n_t, n_d = allowed.shape
     row_allowed = np.zeros(n_t, dtype=np.bool_)
     column_allowed = np.zeros(n_d, dtype=np.bool_)
@@ -524,7 +523,14 @@ def _allowed_block(allowed, cost):
         for d in range(n_d):
             if allowed[t, d]:
                 row_allowed[t] = column_allowed[d] = True
-    rows, columns = np.flatnonzero(row_allowed), np.flatnonzero(column_allowed)
+    return np.flatnonzero(row_allowed), np.flatnonzero(column_allowed)
+
+
+@kernel
+def _allowed_block(allowed, cost):
+    """The rows and columns of `_allowed_rows_columns` and their block of `cost`: the solver's problem,
+    smaller than the whole and with the same answer."""
+    rows, columns = _allowed_rows_columns(allowed)
     block = np.empty((rows.shape[0], columns.shape[0]))
     for a in range(rows.shape[0]):
         for b in range(columns.shape[0]):
@@ -533,10 +539,10 @@ def _allowed_block(allowed, cost):
 
 
 @kernel
-def _solved_assignment(allowed, cost, solved):
+def _solved_assignment(allowed, solved):
     """Each track's detection (-1 for none) in the solver's answer (`solved`: the rows and columns of
     the `_allowed_block` problem it assigned), without the forbidden pairs it had to take."""
-    rows, columns, _ = _allowed_block(allowed, cost)
+    rows, columns = _allowed_rows_columns(allowed)
     assignment = np.full(allowed.shape[0], -1, dtype=np.int64)
     for a, b in zip(solved[0], solved[1]):
         t, d = rows[a], columns[b]

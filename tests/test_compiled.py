@@ -193,7 +193,7 @@ class TrackerScene:
         self.answer = linear_sum_assignment(tracker._allowed_block(self.allowed, self.cost)[2])
         self.assignment, ambiguous = tracker._sole_pairs(self.allowed)
         if ambiguous:
-            self.assignment = tracker._solved_assignment(self.allowed, self.cost, self.answer)
+            self.assignment = tracker._solved_assignment(self.allowed, self.answer)
         # what `Tracker.process` passes `_process_frame`, first or (for ambiguous pairs) second
         self.solved = self.answer if ambiguous and rng.random() < 0.5 else tracker._UNSOLVED
         self.updated = self.assignment >= 0
@@ -275,7 +275,8 @@ KERNELS = [
     (tracker._gate, tracker_kernel_args(lambda s: (*s.prior, s.z, s.R, s.identity, s.ids, s.GATE_D2))),
     (tracker._sole_pairs, tracker_kernel_args(lambda s: (s.allowed,))),
     (tracker._allowed_block, tracker_kernel_args(lambda s: (s.allowed, s.cost))),
-    (tracker._solved_assignment, tracker_kernel_args(lambda s: (s.allowed, s.cost, s.answer))),
+    (tracker._solved_assignment, tracker_kernel_args(lambda s: (s.allowed, s.answer))),
+    (tracker._allowed_rows_columns, tracker_kernel_args(lambda s: (s.allowed,))),
     (tracker._update_and_manage, tracker_kernel_args(
         lambda s: (*s.predicted_columns, s.z, s.R, s.ids, s.assignment, s.allowed, *s.management))),
     (tracker._kf_update, tracker_kernel_args(lambda s: (s.prior[0][s.updated], s.prior[1][s.updated],

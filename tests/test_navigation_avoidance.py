@@ -8,7 +8,7 @@ import pytest
 from pacnav_onboard.avoidance import avoidance_vector
 from pacnav_onboard.command import heading, horizontal_command, saturate, vertical_speed
 from pacnav_onboard.messages import Scan
-from pacnav_onboard.navigation import informed_navigation, informed_slowdown, lookahead_point, uninformed_navigation
+from pacnav_onboard.navigation import informed_navigation, informed_slowdown, uninformed_navigation
 from pacnav_onboard.scan_obstacles import scan_obstacles_enu
 
 P0 = np.zeros(2)
@@ -24,7 +24,7 @@ def test_informed_slowdown_with_mean_neighbour_distance():
 def test_informed_navigation_uses_bounded_lookahead():
     n = informed_navigation(P0, np.array([30.0, 0.0]), 0.5, 1.2, 1.5)
     assert np.allclose(n, [0.5 * 1.2 * 1.5, 0.0])
-    assert np.allclose(lookahead_point(P0, np.array([1.0, 0.0]), 1.5), [1.0, 0.0])
+    assert np.allclose(informed_navigation(P0, np.array([1.0, 0.0]), 1.0, 1.0, 1.5), [1.0, 0.0])   # a_n = g within reach
 
 
 def test_uninformed_navigation_scales_component_towards_close_neighbour():
