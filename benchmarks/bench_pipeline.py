@@ -14,9 +14,9 @@ import time
 
 import numpy as np
 
-from pacnav_onboard.messages import DetectionFrame, OwnState, Scan
-from pacnav_onboard.pipeline import Pipeline
-from pacnav_onboard.settings import OnboardConfig
+from pacnav_onboard.core.messages import DetectionFrame, OwnState, Scan
+from pacnav_onboard.core.pipeline import Pipeline
+from pacnav_onboard.config.settings import OnboardConfig
 
 
 def measure(neighbours: int, ticks: int, warmup_ticks: int, seed: int = 0) -> np.ndarray:

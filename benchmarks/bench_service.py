@@ -42,11 +42,11 @@ def free_endpoint() -> str:
 # ---- the service side (child process) ---------------------------------------------------------------
 
 def child(endpoint: str, seconds: float, out_path: str) -> int:
-    from drivers.fake_autopilot import FakeAutopilot
-    from pacnav_onboard.clock import SystemClock
-    from pacnav_onboard.pipeline import Pipeline, warm_up
-    from pacnav_onboard.service import configure_logging, run_service
-    from pacnav_onboard.settings import MissionSettings, OnboardConfig, ServiceSettings, ZenohSettings
+    from tests.fakes.autopilot import FakeAutopilot
+    from pacnav_onboard.service.clock import SystemClock
+    from pacnav_onboard.core.pipeline import Pipeline, warm_up
+    from pacnav_onboard.service.service import configure_logging, run_service
+    from pacnav_onboard.config.settings import MissionSettings, OnboardConfig, ServiceSettings, ZenohSettings
 
     config = replace(OnboardConfig(), mission=MissionSettings(goal_enu_m=(200.0, 0.0)),
                      service=ServiceSettings(uav="bench", auto_takeoff=True),
@@ -108,8 +108,8 @@ def asyncio_run(coro):
 
 def publish_sensors(endpoint: str, stop: threading.Event) -> None:
     from drivers.zenoh_io import ZenohIO
-    from pacnav_onboard.messages import DetectionFrame, Scan
-    from pacnav_onboard.settings import ZenohSettings
+    from pacnav_onboard.core.messages import DetectionFrame, Scan
+    from pacnav_onboard.config.settings import ZenohSettings
 
     rng = np.random.default_rng(0)
     # a loose formation 5–15 m ahead; each neighbour drifts slowly so the tracks stay confirmed

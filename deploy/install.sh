@@ -57,7 +57,7 @@ for uav in "${UAVS[@]}"; do
     if [ -e "$conf" ]; then
         echo "   $conf exists, kept"
     else
-        "$VENV/bin/python" -m pacnav_onboard.settings | sed "s/^uav = \"uav1\"$/uav = \"$uav\"/" > "$conf.new"
+        "$VENV/bin/python" -m pacnav_onboard.config.settings | sed "s/^uav = \"uav1\"$/uav = \"$uav\"/" > "$conf.new"
         chmod 0644 "$conf.new"   # read by the service's dynamic user; holds no secrets
         mv "$conf.new" "$conf"
         echo "   wrote $conf (defaults; set [autopilot] connection and [zenoh] endpoints)"

@@ -10,7 +10,7 @@ import enum
 from dataclasses import dataclass
 from typing import Protocol
 
-from pacnav_onboard.messages import OwnState, VelocityCommand
+from pacnav_onboard.core.messages import OwnState, VelocityCommand
 
 
 class Flavour(enum.Enum):

@@ -1,4 +1,4 @@
-"""The one place where the project's frames meet MAVLink's (DESIGN.md §3).
+"""The one place where the project's frames meet MAVLink's (docs/design.md §3).
 
 Project: local ENU (x east, y north, z up), body FLU (x forward, y left, z up), yaw in ENU
 (0 = east, counter-clockwise positive). MAVLink: local NED (x north, y east, z down), body FRD

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pacnav_onboard.messages import OwnState, VelocityCommand
-from pacnav_onboard.settings import AutopilotSettings
+from pacnav_onboard.core.messages import OwnState, VelocityCommand
+from pacnav_onboard.config.settings import AutopilotSettings
 
 from .autopilot import AutopilotCommandError, AutopilotStatus, Flavour, Mode
 from .frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu

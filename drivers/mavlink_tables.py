@@ -141,7 +141,7 @@ class TypeMask(enum.IntFlag):
     ACCELERATION = AX | AY | AZ
 
 
-# Velocity plus explicit yaw (DESIGN.md §7: with yaw and yaw rate both ignored ArduPilot turns to face
+# Velocity plus explicit yaw (docs/design.md §7: with yaw and yaw rate both ignored ArduPilot turns to face
 # its direction of travel, so the yaw is always given).
 TYPE_MASK_VELOCITY_YAW = int(TypeMask.POSITION | TypeMask.ACCELERATION | TypeMask.YAW_RATE)  # 0x09C7
 

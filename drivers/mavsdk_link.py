@@ -34,8 +34,8 @@ from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkDirectError, MavlinkMessage
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from pacnav_onboard.messages import VelocityCommand
-from pacnav_onboard.settings import AutopilotSettings
+from pacnav_onboard.core.messages import VelocityCommand
+from pacnav_onboard.config.settings import AutopilotSettings
 
 from .autopilot import AutopilotCommandError, AutopilotStatus, Mode
 from .mavlink_session import (

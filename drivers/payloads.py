@@ -19,8 +19,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from pacnav_onboard.messages import DetectionFrame, Scan
-from pacnav_onboard.supervisor import Request
+from pacnav_onboard.core.messages import DetectionFrame, Scan
+from pacnav_onboard.core.messages import Request
 
 MAGIC = b"PN"
 VERSION = 1

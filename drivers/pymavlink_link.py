@@ -21,8 +21,8 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from pacnav_onboard.messages import VelocityCommand
-from pacnav_onboard.settings import AutopilotSettings
+from pacnav_onboard.core.messages import VelocityCommand
+from pacnav_onboard.config.settings import AutopilotSettings
 
 from .autopilot import AutopilotCommandError, AutopilotStatus, Mode
 from .mavlink_session import (

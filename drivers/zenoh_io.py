@@ -1,4 +1,4 @@
-"""Zenoh backend of the sensor and telemetry ports (DESIGN.md §7, README, "Zenoh").
+"""Zenoh backend of the sensor and telemetry ports (docs/design.md §7, README, "Zenoh").
 
 One session per process: peer mode by default, multicast scouting off (a drone's data stays on the
 endpoints it is told about), explicit listen/connect endpoints from the config. `router` mode lets a
@@ -16,9 +16,9 @@ from typing import Callable, ContextManager, Iterator
 
 import zenoh
 
-from pacnav_onboard.messages import DetectionFrame, Scan
-from pacnav_onboard.settings import ZenohSettings
-from pacnav_onboard.supervisor import Request
+from pacnav_onboard.core.messages import DetectionFrame, Scan
+from pacnav_onboard.config.settings import ZenohSettings
+from pacnav_onboard.core.messages import Request
 
 from . import payloads
 from .payloads import Reject, Telemetry

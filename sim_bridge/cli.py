@@ -1,4 +1,4 @@
-"""`pacnav-sim`: the simulator's command line (DESIGN.md §7).
+"""`pacnav-sim`: the simulator's command line (docs/design.md §7).
 
     pacnav-sim run   --scenario FILE [--controller NAME] [--seed S] [--out DIR]
     pacnav-sim batch --scenario FILE --runs R [--controller NAME] [--seed S] --json FILE [--workers W]
@@ -18,8 +18,8 @@ import sys
 import time
 from pathlib import Path
 
-from pacnav_onboard.settings import OnboardConfig, load_config
-from pacnav_onboard.settings_schema import SettingsError
+from pacnav_onboard.config.settings import OnboardConfig, load_config
+from pacnav_onboard.config.schema import SettingsError
 
 from .metrics import summarize
 from .runner import run_batch, run_episode

@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--in-process", action="store_true", help="the lock-step simulator instead of the full stack")
     args = parser.parse_args(argv)
 
-    from pacnav_onboard.settings_schema import SettingsError
+    from pacnav_onboard.config.schema import SettingsError
 
     try:
         if args.in_process:

@@ -1,4 +1,4 @@
-"""What a run and a batch of runs measured (DESIGN.md §7): collisions, arrival, separation, clearance,
+"""What a run and a batch of runs measured (docs/design.md §7): collisions, arrival, separation, clearance,
 target switches and speed, computed from recorded trajectories by pure functions, and the metrics JSON
 whose keys `METRICS_KEYS` and `PER_RUN_KEYS` fix.
 
@@ -15,7 +15,7 @@ from typing import Sequence
 
 import numpy as np
 
-from pacnav_onboard.compiled import kernel
+from pacnav_onboard.core.compiled import kernel
 
 from .world import Forest
 
@@ -196,7 +196,7 @@ def analyse_run(times_s: np.ndarray, positions_m: np.ndarray, forest: Forest, go
 
 
 def summarize(runs: Sequence[RunSummary], scenario: str, controller: str, seed: int, wall_time_s: float) -> dict:
-    """The metrics JSON of a batch (DESIGN.md §7).
+    """The metrics JSON of a batch (docs/design.md §7).
 
     Times to goal are over successful runs only (null when none succeeded). Target switches are per
     drone per minute of flight. `wall_time_s` is the elapsed time of the whole batch, so with several

@@ -25,12 +25,12 @@ from functools import partial
 import numpy as np
 from tqdm import tqdm
 
-from pacnav_onboard.messages import DetectionFrame, OwnState, Scan
-from pacnav_onboard.pipeline import Pipeline
-from pacnav_onboard.settings import OnboardConfig
+from pacnav_onboard.core.messages import DetectionFrame, OwnState, Scan
+from pacnav_onboard.core.pipeline import Pipeline
+from pacnav_onboard.config.settings import OnboardConfig
 
 from . import sensors
-from .baselines import make_navigator
+from pacnav_onboard.core.planning.baselines import make_navigator
 from .metrics import RunOutcome, RunSummary, analyse_run, first_arrival, summarize
 from .scenario import Scenario
 from .vehicles import FleetState, VehicleParams, step_fleet

@@ -1,11 +1,11 @@
-"""The simulation scenario file (DESIGN.md §7): one TOML document describing the world, the swarm, the
+"""The simulation scenario file (docs/design.md §7): one TOML document describing the world, the swarm, the
 sensors, the dynamics, the run and the controller. Every key is declared here once with its default,
 unit and bounds, by the same mechanism as the onboard config, so unknown keys and bad values are errors
 that name their key path. `python -m sim_bridge.scenario` prints the commented reference document that
 `config/scenarios/README.md` embeds.
 
 Frames: all positions here are in the world frame (ENU, metres, origin at the arena's south-west corner).
-Each drone's local frame has its origin at its own start point (DESIGN.md §6).
+Each drone's local frame has its origin at its own start point (docs/design.md §6).
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Mapping
 
-from pacnav_onboard.settings import OnboardConfig, PlannerSettings
-from pacnav_onboard.settings_schema import (
+from pacnav_onboard.config.settings import OnboardConfig, PlannerSettings
+from pacnav_onboard.config.schema import (
     SettingsError, from_mapping, param, read_toml, render_toml, replace_from_mapping, section,
 )
 

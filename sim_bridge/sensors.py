@@ -14,8 +14,8 @@ import math
 
 import numpy as np
 
-from pacnav_onboard.compiled import kernel
-from pacnav_onboard.messages import DetectionFrame, Scan
+from pacnav_onboard.core.compiled import kernel
+from pacnav_onboard.core.messages import DetectionFrame, Scan
 
 from .scenario import DetectionSpec, LidarSpec
 from .vehicles import wrap_angle

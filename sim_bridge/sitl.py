@@ -53,8 +53,8 @@ from pathlib import Path
 import numpy as np
 
 from drivers.autopilot import Flavour
-from pacnav_onboard.pipeline import warm_up
-from pacnav_onboard.settings import OnboardConfig
+from pacnav_onboard.core.pipeline import warm_up
+from pacnav_onboard.config.settings import OnboardConfig
 
 from .vehicle_emulator import EmulatorServer, EndpointConfig, VehicleEmulator, sitl_endpoint
 
@@ -203,8 +203,8 @@ def service_config(scenario, world, instance: int, ports: SitlPorts, *, base: On
 def write_service_configs(scenario, world, ports: SitlPorts, out: Path, *, base: OnboardConfig | None = None,
                           flavour: Flavour = Flavour.PX4) -> list[Path]:
     """DIR/uav<k+1>.toml for every drone; `pacnav-onboard check-config` accepts each."""
-    from pacnav_onboard.settings import DEFAULT_HEADER
-    from pacnav_onboard.settings_schema import render_toml
+    from pacnav_onboard.config.settings import DEFAULT_HEADER
+    from pacnav_onboard.config.schema import render_toml
 
     paths = []
     for k in range(scenario.swarm.count):
@@ -243,7 +243,7 @@ def service_command(config_path: Path) -> list[str]:
         found = shutil.which("pacnav-onboard")
         script = Path(found) if found else None
     if script is None:
-        return [sys.executable, "-m", "pacnav_onboard.cli", "--config", str(config_path)]
+        return [sys.executable, "-m", "pacnav_onboard.service.cli", "--config", str(config_path)]
     return [str(script), "--config", str(config_path)]
 
 

@@ -34,8 +34,8 @@ from drivers import payloads
 from drivers.payloads import Reject, Telemetry
 from drivers.sensor_source import Channel
 from drivers.zenoh_io import key_expr, session_config
-from pacnav_onboard.messages import DetectionFrame, Scan
-from pacnav_onboard.settings import ZenohSettings
+from pacnav_onboard.core.messages import DetectionFrame, Scan
+from pacnav_onboard.config.settings import ZenohSettings
 
 from . import sensors
 from .scenario import Scenario

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pacnav_onboard.compiled import kernel
+from pacnav_onboard.core.compiled import kernel
 
 
 @dataclass(frozen=True)

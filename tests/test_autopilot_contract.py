@@ -23,14 +23,14 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from drivers.autopilot import AutopilotCommandError, Flavour, Mode
-from drivers.fake_autopilot import FakeAutopilot
+from tests.fakes.autopilot import FakeAutopilot
 from drivers.pymavlink_link import PymavlinkLink
-from pacnav_onboard.messages import VelocityCommand
-from pacnav_onboard.settings import AutopilotSettings
+from pacnav_onboard.core.messages import VelocityCommand
+from pacnav_onboard.config.settings import AutopilotSettings
 
 from sim_bridge.vehicle_emulator import EmulatorThread, EndpointConfig, VehicleEmulator
 
-from mavlink_support import FAST_INTERVALS_S, FAST_PARAMETERS, emulator_thread, free_udp_port, wait_until
+from tests.mavlink_support import FAST_INTERVALS_S, FAST_PARAMETERS, emulator_thread, free_udp_port, wait_until
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from pacnav_onboard.messages import Track, TrackSet
-from pacnav_onboard.navigator import NavigationContext
-from pacnav_onboard.path_history import PathHistories
-from pacnav_onboard.settings import PlannerSettings
-from sim_bridge.baselines import (
+from pacnav_onboard.core.messages import Track, TrackSet
+from pacnav_onboard.core.planning.navigator import NavigationContext
+from pacnav_onboard.core.planning.path_history import PathHistories
+from pacnav_onboard.config.settings import PlannerSettings
+from pacnav_onboard.core.planning.baselines import (
     BoidsNavigator, CouzinNavigator, CouzinParams, NearestNavigator, make_navigator,
 )
 

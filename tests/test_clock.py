@@ -3,7 +3,8 @@ import time
 
 import pytest
 
-from pacnav_onboard.clock import FakeClock, SystemClock
+from pacnav_onboard.service.clock import SystemClock
+from tests.fakes.clock import FakeClock
 
 
 def test_system_clock_reads_monotonic_and_wall_time():

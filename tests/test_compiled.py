@@ -1,5 +1,5 @@
 """Every compiled kernel gives what its Python original gives (the hardened service runs the originals,
-the simulator the compiled code: DESIGN.md §2, pacnav_onboard/compiled.py)."""
+the simulator the compiled code: docs/design.md §2, pacnav_onboard/core/compiled.py)."""
 
 import math
 
@@ -7,9 +7,11 @@ import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
 
-from pacnav_onboard import avoidance, command, navigation, path_metrics, scan_obstacles, target_selection, tracker
-from pacnav_onboard.messages import DetectionFrame
-from pacnav_onboard.settings import TrackerSettings
+from pacnav_onboard.core import scan_obstacles
+from pacnav_onboard.core.planning import avoidance, command, navigation, path_metrics, target_selection
+from pacnav_onboard.core.tracking import tracker
+from pacnav_onboard.core.messages import DetectionFrame
+from pacnav_onboard.config.settings import TrackerSettings
 from sim_bridge import metrics, sensors, vehicles
 
 
@@ -346,9 +348,9 @@ def test_warm_up_leaves_nothing_to_compile_in_flight():
     root = Path(__file__).resolve().parents[1]
     script = f"""
 import json
-from pacnav_onboard.compiled import KERNELS
-from pacnav_onboard.pipeline import warm_up
-from pacnav_onboard.settings import OnboardConfig
+from pacnav_onboard.core.compiled import KERNELS
+from pacnav_onboard.core.pipeline import warm_up
+from pacnav_onboard.config.settings import OnboardConfig
 from sim_bridge.runner import run_episode
 from sim_bridge.scenario import load_scenario
 

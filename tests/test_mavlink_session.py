@@ -18,8 +18,8 @@ from drivers.mavlink_tables import (
     ARDUPILOT, FLAVOURS, PX4, TYPE_MASK_VELOCITY_YAW, LandedState, MavAutopilot, MavCmd, MavComponent, MavFrame,
     MavResult, MavState, MavType, ModeFlag, MsgId, ParamType, ProtocolCapability, px4_custom_mode,
 )
-from pacnav_onboard.messages import VelocityCommand
-from pacnav_onboard.settings import AutopilotSettings
+from pacnav_onboard.core.messages import VelocityCommand
+from pacnav_onboard.config.settings import AutopilotSettings
 
 # -- tables against pymavlink's generated dialect ---------------------------------------------------
 

@@ -18,7 +18,7 @@ import pytest
 
 from drivers.autopilot import Flavour, Mode
 
-from mavlink_support import emulator_thread, free_udp_port
+from tests.mavlink_support import emulator_thread, free_udp_port
 
 pytestmark = pytest.mark.timeout(60)
 

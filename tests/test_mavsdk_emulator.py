@@ -15,7 +15,7 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from drivers.autopilot import Flavour, Mode
 
-from mavlink_support import emulator_thread, free_udp_port
+from tests.mavlink_support import emulator_thread, free_udp_port
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from pacnav_onboard.messages import NO_TRACKS, DetectionFrame, OwnState, Track, TrackSet
-from pacnav_onboard.settings import TrackerSettings
-from pacnav_onboard.tracker import Tracker
+from pacnav_onboard.core.messages import NO_TRACKS, DetectionFrame, OwnState, Track, TrackSet
+from pacnav_onboard.config.settings import TrackerSettings
+from pacnav_onboard.core.tracking.tracker import Tracker
 
 
 def test_shape_errors_name_the_field():

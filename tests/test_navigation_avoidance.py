@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from pacnav_onboard.avoidance import avoidance_vector
-from pacnav_onboard.command import heading, horizontal_command, saturate, vertical_speed
-from pacnav_onboard.messages import Scan
-from pacnav_onboard.navigation import informed_navigation, informed_slowdown, uninformed_navigation
-from pacnav_onboard.scan_obstacles import scan_obstacles_enu
+from pacnav_onboard.core.planning.avoidance import avoidance_vector
+from pacnav_onboard.core.planning.command import heading, horizontal_command, saturate, vertical_speed
+from pacnav_onboard.core.messages import Scan
+from pacnav_onboard.core.planning.navigation import informed_navigation, informed_slowdown, uninformed_navigation
+from pacnav_onboard.core.scan_obstacles import scan_obstacles_enu
 
 P0 = np.zeros(2)
 

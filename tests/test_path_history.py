@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from pacnav_onboard.messages import Track, TrackSet
-from pacnav_onboard.path_history import PathHistories
+from pacnav_onboard.core.messages import Track, TrackSet
+from pacnav_onboard.core.planning.path_history import PathHistories
 
 
 def history(h, track_id):

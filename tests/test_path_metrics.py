@@ -1,11 +1,11 @@
-"""Persistence γ, similarity σ and straightness against hand-computed values (DESIGN.md §4)."""
+"""Persistence γ, similarity σ and straightness against hand-computed values (docs/design.md §4)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from pacnav_onboard.path_metrics import path_persistence, path_similarity, path_steps, path_straightness
+from pacnav_onboard.core.planning.path_metrics import path_persistence, path_similarity, path_steps, path_straightness
 
 
 def newest_first(points):

@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers import payloads as p
-from pacnav_onboard.messages import DetectionFrame, Scan
-from pacnav_onboard.supervisor import Request
+from pacnav_onboard.core.messages import DetectionFrame, Scan
+from pacnav_onboard.core.messages import Request
 
 
 def frame(n=3, t_s=1.7e9 + 0.25) -> DetectionFrame:

@@ -6,10 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from pacnav_onboard.messages import DetectionFrame, OwnState
-from pacnav_onboard.pipeline import Pipeline
-from pacnav_onboard.settings import OnboardConfig
-from pacnav_onboard.settings_schema import from_mapping
+from pacnav_onboard.core.messages import DetectionFrame, OwnState
+from pacnav_onboard.core.pipeline import Pipeline
+from pacnav_onboard.config.settings import OnboardConfig
+from pacnav_onboard.config.schema import from_mapping
 
 DT = 0.05
 
@@ -135,7 +135,7 @@ def test_frames_from_the_future_are_rejected_and_do_not_block_real_ones():
 
 
 def test_pose_buffer_interpolates_between_poses_and_returns_a_stored_pose_exactly():
-    from pacnav_onboard.pose_buffer import PoseBuffer
+    from pacnav_onboard.core.pose_buffer import PoseBuffer
 
     poses = PoseBuffer()
     for k, yaw in enumerate([3.0, -3.0, -2.9]):       # the yaw crosses ±π between the first two

@@ -4,12 +4,12 @@ import numpy as np
 from hypothesis import given, settings, strategies as st
 from hypothesis.extra.numpy import arrays
 
-from pacnav_onboard.avoidance import avoidance_vector
-from pacnav_onboard.messages import DetectionFrame, OwnState, Scan
-from pacnav_onboard.path_metrics import path_persistence, path_similarity, path_steps, path_straightness
-from pacnav_onboard.pipeline import Pipeline
-from pacnav_onboard.settings import OnboardConfig
-from pacnav_onboard.settings_schema import from_mapping
+from pacnav_onboard.core.planning.avoidance import avoidance_vector
+from pacnav_onboard.core.messages import DetectionFrame, OwnState, Scan
+from pacnav_onboard.core.planning.path_metrics import path_persistence, path_similarity, path_steps, path_straightness
+from pacnav_onboard.core.pipeline import Pipeline
+from pacnav_onboard.config.settings import OnboardConfig
+from pacnav_onboard.config.schema import from_mapping
 
 coordinate = st.floats(-50, 50, allow_nan=False).map(lambda v: round(v, 1))   # rounding makes coincident points likely
 maybe_missing = st.one_of(coordinate, st.just(float("nan")))

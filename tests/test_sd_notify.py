@@ -4,7 +4,7 @@ import uuid
 
 import pytest
 
-from pacnav_onboard.sd_notify import Notifier
+from pacnav_onboard.service.sd_notify import Notifier
 
 
 @pytest.fixture

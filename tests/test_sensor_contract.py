@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 from drivers import payloads
-from drivers.sensor_source import Channel, InMemoryBus
-from pacnav_onboard.messages import DetectionFrame, Scan
-from pacnav_onboard.settings import ZenohSettings
-from pacnav_onboard.supervisor import Request
+from drivers.sensor_source import Channel
+from tests.fakes.sensor_bus import InMemoryBus
+from pacnav_onboard.core.messages import DetectionFrame, Scan
+from pacnav_onboard.config.settings import ZenohSettings
+from pacnav_onboard.core.messages import Request
 
 UAV = "uav7"
 

@@ -11,15 +11,16 @@ import numpy as np
 import pytest
 
 from drivers.autopilot import Mode
-from drivers.fake_autopilot import FakeAutopilot
+from tests.fakes.autopilot import FakeAutopilot
 from drivers.payloads import Telemetry
-from drivers.sensor_source import Channel, InMemoryBus
-from pacnav_onboard.clock import FakeClock
-from pacnav_onboard.messages import DetectionFrame, Scan
-from pacnav_onboard.sd_notify import Notifier
-from pacnav_onboard.service import Inbox, run_service
-from pacnav_onboard.settings import AutopilotSettings, MissionSettings, OnboardConfig, ServiceSettings
-from pacnav_onboard.supervisor import Request
+from drivers.sensor_source import Channel
+from tests.fakes.sensor_bus import InMemoryBus
+from tests.fakes.clock import FakeClock
+from pacnav_onboard.core.messages import DetectionFrame, Scan
+from pacnav_onboard.service.sd_notify import Notifier
+from pacnav_onboard.service.service import Inbox, run_service
+from pacnav_onboard.config.settings import AutopilotSettings, MissionSettings, OnboardConfig, ServiceSettings
+from pacnav_onboard.core.messages import Request
 
 UAV = "uav1"
 TICK = 0.05
@@ -283,7 +284,7 @@ class FailingPipeline:
     """The real pipeline until `fail` is set."""
 
     def __init__(self, cfg):
-        from pacnav_onboard.pipeline import Pipeline
+        from pacnav_onboard.core.pipeline import Pipeline
 
         self.inner, self.fail = Pipeline(cfg), False
 
@@ -400,12 +401,12 @@ SERVICE_PROCESS = """
 import asyncio, sys, threading, time
 import numpy as np
 from dataclasses import replace
-from drivers.fake_autopilot import FakeAutopilot
-from drivers.sensor_source import InMemoryBus
-from pacnav_onboard.clock import SystemClock
-from pacnav_onboard.messages import Scan
-from pacnav_onboard.service import configure_logging, run_service
-from pacnav_onboard.settings import MissionSettings, OnboardConfig, ServiceSettings
+from tests.fakes.autopilot import FakeAutopilot
+from tests.fakes.sensor_bus import InMemoryBus
+from pacnav_onboard.service.clock import SystemClock
+from pacnav_onboard.core.messages import Scan
+from pacnav_onboard.service.service import configure_logging, run_service
+from pacnav_onboard.config.settings import MissionSettings, OnboardConfig, ServiceSettings
 
 config = replace(OnboardConfig(), mission=MissionSettings(goal_enu_m=(40.0, 0.0)),
                  service=ServiceSettings(uav="uav1", auto_takeoff=True))
@@ -456,7 +457,7 @@ def test_sigterm_to_the_real_process_exits_cleanly_within_two_seconds():
 
 
 def test_failsafe_log_is_rate_limited_but_always_ends_on_the_current_state(caplog):
-    from pacnav_onboard.service import ChangeLog, _describe_failsafe
+    from pacnav_onboard.service.service import ChangeLog, _describe_failsafe
 
     async def main():
         clock = FakeClock(start_s=0.0)

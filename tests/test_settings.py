@@ -6,15 +6,15 @@ from pathlib import Path
 
 import pytest
 
-from pacnav_onboard.settings import DEFAULT_HEADER, OnboardConfig, load_config
-from pacnav_onboard.settings_schema import SettingsError, from_mapping, render_toml
+from pacnav_onboard.config.settings import DEFAULT_HEADER, OnboardConfig, load_config
+from pacnav_onboard.config.schema import SettingsError, from_mapping, render_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_default_file_lists_every_key_and_matches_the_schema():
     text = (ROOT / "config" / "default.toml").read_text()
-    assert text == render_toml(OnboardConfig(), DEFAULT_HEADER), "regenerate: python -m pacnav_onboard.settings"
+    assert text == render_toml(OnboardConfig(), DEFAULT_HEADER), "regenerate: python -m pacnav_onboard.config.settings"
     assert load_config(ROOT / "config" / "default.toml") == OnboardConfig()
 
 
@@ -50,7 +50,7 @@ def test_values_are_typed_and_frozen():
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "pacnav_onboard.cli", *args], capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "pacnav_onboard.service.cli", *args], capture_output=True, text=True)
 
 
 def test_check_config_accepts_the_default_file():

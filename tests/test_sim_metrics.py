@@ -1,5 +1,5 @@
 """Metrics on hand-made trajectories: collisions (onsets), arrival, separation, clearance, and the batch
-metrics JSON with every DESIGN.md §7 key; Wilson interval numbers."""
+metrics JSON with every docs/design.md §7 key; Wilson interval numbers."""
 
 import json
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pacnav_onboard.pipeline import Pipeline
+from pacnav_onboard.core.pipeline import Pipeline
 from sim_bridge import runner
 from sim_bridge.cli import main
 from sim_bridge.runner import run_batch

@@ -1,4 +1,4 @@
-"""Scenario files: every DESIGN.md §7 key accepted, documented defaults, errors that name the key path."""
+"""Scenario files: every docs/design.md §7 key accepted, documented defaults, errors that name the key path."""
 
 import dataclasses
 import math
@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from pacnav_onboard.settings import OnboardConfig
-from pacnav_onboard.settings_schema import SettingsError
+from pacnav_onboard.config.settings import OnboardConfig
+from pacnav_onboard.config.schema import SettingsError
 from sim_bridge.scenario import Scenario, load_scenario, reference_toml, scenario_from_mapping
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from drivers.autopilot import Flavour
 from drivers.mavlink_tables import MavCmd, MavResult
 from drivers.payloads import Reject, Telemetry
-from pacnav_onboard.settings import load_config
+from pacnav_onboard.config.settings import load_config
 from sim_bridge.runner import run_episode, vehicle_params
 from sim_bridge.scenario import load_scenario
 from sim_bridge.sitl import SitlPorts, choose_ports, load_vehicles, load_world, service_config, write_service_configs
@@ -99,7 +99,7 @@ def test_service_configs_connect_each_drone_to_its_vehicle_and_give_only_informe
             np.testing.assert_allclose(config.mission.goal_enu_m, goal_local)
         else:
             assert config.mission.goal_enu_m is None
-    check = subprocess.run([sys.executable, "-m", "pacnav_onboard.cli", "check-config", str(paths[0])],
+    check = subprocess.run([sys.executable, "-m", "pacnav_onboard.service.cli", "check-config", str(paths[0])],
                            capture_output=True, text=True, timeout=30)
     assert check.returncode == 0, check.stderr
 

@@ -7,8 +7,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pacnav_onboard.messages import VelocityCommand
-from pacnav_onboard.supervisor import (
+from pacnav_onboard.core.messages import VelocityCommand
+from pacnav_onboard.supervisor.supervisor import (
     Action,
     Inputs,
     Outcome,

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from pacnav_onboard.target_selection import CandidateInputs, choose_target
+from pacnav_onboard.core.planning.target_selection import CandidateInputs, choose_target
 
 
 def inputs(distance, newest, oldest, counts):

@@ -1,4 +1,4 @@
-"""Tests of the neighbour tracker (DESIGN.md §5; issue 2, item 3).
+"""Tests of the neighbour tracker (docs/design.md §5; issue 2, item 3).
 
 Scenarios are simulated here: true targets move in the observer's local ENU frame, the observer itself
 moves and yaws, and detections are the targets expressed in the observer's body FLU frame plus noise —
@@ -16,9 +16,9 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from filterpy.kalman import KalmanFilter
 
-from pacnav_onboard.messages import DetectionFrame
-from pacnav_onboard.settings import TrackerSettings
-from pacnav_onboard.tracker import REJECT_REASONS, FrameReport, Tracker, _kf_predict, _kf_update
+from pacnav_onboard.core.messages import DetectionFrame
+from pacnav_onboard.config.settings import TrackerSettings
+from pacnav_onboard.core.tracking.tracker import REJECT_REASONS, FrameReport, Tracker, _kf_predict, _kf_update
 
 DT = 0.05  # 20 Hz
 

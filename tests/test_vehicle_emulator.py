@@ -20,7 +20,7 @@ from drivers.mavlink_tables import (
 from sim_bridge.vehicle_emulator import EmulatorThread, EndpointConfig, VehicleEmulator, sitl_endpoint
 from sim_bridge.vehicles import initial_state
 
-from mavlink_support import free_udp_port
+from tests.mavlink_support import free_udp_port
 
 pytestmark = pytest.mark.timeout(30)
 

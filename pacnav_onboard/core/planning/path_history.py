@@ -2,7 +2,7 @@
 
 Raw per-tick positions are dominated by detection noise (5 cm flown per tick at 1 m/s and 20 Hz against
 0.1 m noise), so PACNav's metrics use the tracker's filtered positions sampled every `sample_s` seconds
-(DESIGN.md §4). Every track is sampled at the same grid instants t = e·sample_s (e the epoch), which
+(docs/design.md §4). Every track is sampled at the same grid instants t = e·sample_s (e the epoch), which
 aligns histories by time for the similarity σ_ijl: slot k of every history is the same instant.
 
 The samples live in one array `positions_enu_m[track, slot, 2]` (slot 0 = newest epoch, NaN where a
@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from .messages import TrackSet
+from pacnav_onboard.core.messages import TrackSet
 
 
 class PathHistories:

@@ -1,6 +1,6 @@
 """Value types that cross the boundary of the decision core.
 
-Frames (DESIGN.md §3): the drone's local frame is ENU (x east, y north, z up); the body frame is FLU
+Frames (docs/design.md §3): the drone's local frame is ENU (x east, y north, z up); the body frame is FLU
 (x forward, y left, z up). Yaw is measured in the local ENU frame, 0 = facing east, counter-clockwise
 positive. Times are the producer's capture time in UNIX seconds.
 
@@ -10,6 +10,7 @@ between the tracker, the pipeline and the telemetry without defensive copies.
 
 from __future__ import annotations
 
+import enum
 import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -106,7 +107,7 @@ class OwnState:
 
 @dataclass(frozen=True, slots=True, eq=False)
 class VelocityCommand:
-    """A velocity setpoint in the local ENU frame with an explicit heading (DESIGN.md §7: ArduPilot
+    """A velocity setpoint in the local ENU frame with an explicit heading (docs/design.md §7: ArduPilot
     turns to face its travel direction when yaw is left out, so yaw is always given)."""
 
     velocity_enu_m_s: np.ndarray
@@ -201,3 +202,11 @@ class TrackSet:
 #: No confirmed tracks.
 NO_TRACKS = TrackSet((), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0, np.int64),
                      np.zeros(0))
+
+
+class Request(enum.Enum):
+    """Operator requests (from the command key on Zenoh)."""
+
+    START = "start"
+    HOLD = "hold"
+    LAND = "land"

@@ -1,4 +1,4 @@
-"""The service's lifecycle and failsafes (DESIGN.md §8) as a pure state machine.
+"""The service's lifecycle and failsafes (docs/design.md §8) as a pure state machine.
 
 Each control tick the shell hands `step` what it observed (time, autopilot status, ages of the inputs,
 the pipeline's command, requests, outcomes of the actions it ran, a shutdown flag) and gets back what to
@@ -19,8 +19,8 @@ import math
 from dataclasses import dataclass, replace
 from typing import Callable
 
-from .messages import VelocityCommand
-from .settings import OnboardConfig
+from pacnav_onboard.core.messages import Request, VelocityCommand
+from pacnav_onboard.config.settings import OnboardConfig
 
 
 class Phase(enum.Enum):
@@ -33,14 +33,6 @@ class Phase(enum.Enum):
     LINK_LOST = "link_lost"      # heartbeat lost while commanding: silent until link and state are back
     STOPPING = "stopping"        # shutdown: zero velocity and hold/land, then exit
     DONE = "done"
-
-
-class Request(enum.Enum):
-    """Operator requests (from the command key on Zenoh)."""
-
-    START = "start"
-    HOLD = "hold"
-    LAND = "land"
 
 
 class Action(enum.Enum):

@@ -1,8 +1,8 @@
 """The onboard configuration: one TOML file per drone, validated into frozen settings.
 
 Every key, its unit, default and bounds are declared here once; `config/default.toml` is rendered from
-these declarations (`python -m pacnav_onboard.settings > config/default.toml`) and a test keeps the two
-equal. Defaults marked (ref) come from the authors' reference implementation (DESIGN.md §4).
+these declarations (`python -m pacnav_onboard.config.settings > config/default.toml`) and a test keeps the two
+equal. Defaults marked (ref) come from the authors' reference implementation (docs/design.md §4).
 """
 
 from __future__ import annotations
@@ -11,12 +11,12 @@ import sys
 from dataclasses import dataclass
 from typing import Literal
 
-from .settings_schema import load_toml, param, render_toml, section
+from pacnav_onboard.config.schema import load_toml, param, render_toml, section
 
 
 @dataclass(frozen=True)
 class PlannerSettings:
-    """PACNav parameters (DESIGN.md §4)."""
+    """PACNav parameters (docs/design.md §4)."""
 
     rate_hz: float = param(20.0, "decision and setpoint rate, Hz (ref)", gt=0, le=200)
     proximity_radius_m: float = param(4.0, "R^f: neighbours closer than this are not target candidates, m (ref)", gt=0)
@@ -56,7 +56,7 @@ class PlannerSettings:
 
 @dataclass(frozen=True)
 class TrackerSettings:
-    """Multi-target tracker (DESIGN.md §5)."""
+    """Multi-target tracker (docs/design.md §5)."""
 
     process_accel_std_m_s2: float = param(1.0, "white-acceleration noise of the constant-velocity model, m/s^2", gt=0)
     initial_speed_std_m_s: float = param(1.5, "velocity standard deviation of a new track, m/s", gt=0)
@@ -84,7 +84,7 @@ class MissionSettings:
 
 @dataclass(frozen=True)
 class AutopilotSettings:
-    """MAVLink link to the flight controller (DESIGN.md §7)."""
+    """MAVLink link to the flight controller (docs/design.md §7)."""
 
     backend: Literal["pymavlink", "mavsdk"] = param("pymavlink", "MAVLink implementation")
     connection: str = param("udpin:0.0.0.0:14540", "connection string: udpin:HOST:PORT, udpout:HOST:PORT, serial:DEV:BAUD")
@@ -99,7 +99,7 @@ class AutopilotSettings:
 
 @dataclass(frozen=True)
 class ZenohSettings:
-    """Zenoh session used for sensor inputs and telemetry inside the drone (DESIGN.md §7)."""
+    """Zenoh session used for sensor inputs and telemetry inside the drone (docs/design.md §7)."""
 
     mode: Literal["peer", "router", "client"] = param("peer", "session mode")
     listen: tuple[str, ...] = param((), "endpoints to listen on, e.g. tcp/127.0.0.1:7447")
@@ -109,7 +109,7 @@ class ZenohSettings:
 
 @dataclass(frozen=True)
 class ServiceSettings:
-    """Lifecycle and failsafes of the onboard service (DESIGN.md §8)."""
+    """Lifecycle and failsafes of the onboard service (docs/design.md §8)."""
 
     uav: str = param("uav1", "this drone's name in key expressions and logs")
     state_timeout_s: float = param(0.5, "own state older than this → zero velocity, s", gt=0)
@@ -148,7 +148,7 @@ def load_config(path) -> OnboardConfig:
 
 
 DEFAULT_HEADER = """PACNav onboard configuration: every key with its default.
-Generated from pacnav_onboard/settings.py (python -m pacnav_onboard.settings); any key may be left out.
+Generated from pacnav_onboard/config/settings.py (python -m pacnav_onboard.config.settings); any key may be left out.
 Units are in the key names; (ref) marks values from the authors' reference implementation."""
 
 

@@ -29,9 +29,11 @@ class SettingsError(ValueError):
         super().__init__(head + f"{len(errors)} error(s)\n" + "\n".join(f"  {e}" for e in errors))
 
 
-def param(default: Any, doc: str, *, gt=None, ge=None, lt=None, le=None) -> Any:
-    """Declare a settings field with its default, description (with unit) and bounds."""
-    metadata = {"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le}
+def param(default: Any, doc: str, *, gt=None, ge=None, lt=None, le=None,
+          search: tuple[float, float] | None = None) -> Any:
+    """Declare a settings field with its default, description (with unit) and bounds; `search` is the
+    [low, high] range a parameter search (`pacnav-sim tune`) may try for it."""
+    metadata = {"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "search": search}
     if isinstance(default, (list, dict)) or dataclasses.is_dataclass(default):
         return dataclasses.field(default_factory=lambda: default, metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)
@@ -250,6 +252,8 @@ def render_toml(settings: Any, header: str = "") -> str:
             doc = f.metadata.get("doc", "")
             bounds = [f"{w} {f.metadata[b]}" for b, w in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))
                       if f.metadata.get(b) is not None]
+            if f.metadata.get("search") is not None:
+                bounds.append("searched in [{}, {}]".format(*f.metadata["search"]))
             lines.append(f"# {doc} [{_type_name(hints[f.name])}{'; ' + ', '.join(bounds) if bounds else ''}]")
             if value is None:
                 lines.append(f"# {f.name} =   (unset by default)")

@@ -1,5 +1,5 @@
 """The PACNav navigator: target selection by path persistence and similarity, then the navigation
-vector (paper §III; DESIGN.md §4). Collision avoidance and command shaping are the pipeline's."""
+vector (paper §III; docs/design.md §4). Collision avoidance and command shaping are the pipeline's."""
 
 from __future__ import annotations
 
@@ -7,12 +7,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .navigation import informed_navigation, informed_slowdown, uninformed_navigation
-from .navigator import NavigationContext, NavigationDecision
-from .path_history import PathHistories
-from .path_metrics import PathSteps, path_persistence, path_similarity, path_steps, path_straightness
-from .settings import PlannerSettings
-from .target_selection import CandidateInputs, choose_target
+from pacnav_onboard.core.planning.navigation import informed_navigation, informed_slowdown, uninformed_navigation
+from pacnav_onboard.core.planning.navigator import NavigationContext, NavigationDecision
+from pacnav_onboard.core.planning.path_history import PathHistories
+from pacnav_onboard.core.planning.path_metrics import PathSteps, path_persistence, path_similarity, path_steps, path_straightness
+from pacnav_onboard.config.settings import PlannerSettings
+from pacnav_onboard.core.planning.target_selection import CandidateInputs, choose_target
 
 
 @dataclass(frozen=True, eq=False)
@@ -29,7 +29,7 @@ class PacnavNavigator:
     """Per-drone PACNav state: the followed neighbour j* and the previous target d_i[k−1].
 
     With `faithful` set, the paper's rules apply exactly (plain argmax, criterion (ii) always, plain
-    persistence); otherwise the improvements named in the settings apply (DESIGN.md §4, pitfalls)."""
+    persistence); otherwise the improvements named in the settings apply (docs/design.md §4, pitfalls)."""
 
     name = "pacnav"
 

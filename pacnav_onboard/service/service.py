@@ -1,4 +1,4 @@
-"""The onboard service: the asyncio shell around the pipeline and the supervisor (DESIGN.md §8).
+"""The onboard service: the asyncio shell around the pipeline and the supervisor (docs/design.md §8).
 
 Structure: one TaskGroup with named tasks — `control` (the pipeline, the supervisor, the heartbeat and
 the setpoint stream, on absolute deadlines at planner.rate_hz), `telemetry`, and one `action:<name>`
@@ -34,12 +34,12 @@ from drivers.autopilot import AutopilotLink, AutopilotStatus, Mode
 from drivers.payloads import Reject, Telemetry, TrackSummary
 from drivers.sensor_source import Channel, SensorSource, TelemetrySink
 
-from . import supervisor as sv
-from .clock import Clock, SystemClock
-from .messages import DetectionFrame, Scan, VelocityCommand
-from .pipeline import Pipeline, PipelineOutput, warm_up
-from .sd_notify import Notifier
-from .settings import OnboardConfig
+from pacnav_onboard.supervisor import supervisor as sv
+from pacnav_onboard.service.clock import Clock, SystemClock
+from pacnav_onboard.core.messages import DetectionFrame, Request, Scan, VelocityCommand
+from pacnav_onboard.core.pipeline import Pipeline, PipelineOutput, warm_up
+from pacnav_onboard.service.sd_notify import Notifier
+from pacnav_onboard.config.settings import OnboardConfig
 
 log = logging.getLogger("pacnav.service")
 
@@ -107,7 +107,7 @@ class Inbox:
 
     def __init__(self, max_frames: int, counters: collections.Counter[str]) -> None:
         self.frames: collections.deque[DetectionFrame] = collections.deque(maxlen=max_frames)
-        self.requests: collections.deque[sv.Request] = collections.deque(maxlen=REQUEST_QUEUE)
+        self.requests: collections.deque[Request] = collections.deque(maxlen=REQUEST_QUEUE)
         self.scan: Scan | None = None
         self._scan_consumed = True
         self.counters = counters
@@ -124,7 +124,7 @@ class Inbox:
             self.counters["scans.replaced"] += 1
         self.scan, self._scan_consumed = scan, False
 
-    def put_request(self, request: sv.Request) -> None:
+    def put_request(self, request: Request) -> None:
         self.requests.append(request)
 
     def take_frames(self) -> tuple[DetectionFrame, ...]:
@@ -132,7 +132,7 @@ class Inbox:
         self.frames.clear()
         return frames
 
-    def take_requests(self) -> tuple[sv.Request, ...]:
+    def take_requests(self) -> tuple[Request, ...]:
         requests = tuple(self.requests)
         self.requests.clear()
         return requests
@@ -160,7 +160,7 @@ class LoopHandoff:
     def on_scan(self, scan: Scan) -> None:
         self._forward(self._inbox.put_scan, scan)
 
-    def on_request(self, request: sv.Request) -> None:
+    def on_request(self, request: Request) -> None:
         self._forward(self._inbox.put_request, request)
 
     def on_reject(self, channel: Channel, reject: Reject) -> None:
@@ -424,11 +424,11 @@ async def run_service(config: OnboardConfig, *, clock: Clock = SystemClock(), au
                       sensors: SensorSource | None = None, telemetry: TelemetrySink | None = None,
                       notifier: Notifier | None = None, pipeline: Pipeline | None = None) -> int:
     """Run the service until SIGTERM/SIGINT (exit 0) or a crash (exit 1). Backends not given are opened
-    from the config: the autopilot link by `drivers.links.open_autopilot`, sensors and telemetry on Zenoh."""
+    from the config: the autopilot link by `pacnav_onboard.service.backends.open_autopilot`, sensors and telemetry on Zenoh."""
     async with contextlib.AsyncExitStack() as stack:
         described = type(autopilot).__name__
         if autopilot is None:
-            from drivers.links import open_autopilot
+            from pacnav_onboard.service.backends import open_autopilot
 
             autopilot = open_autopilot(config)
             described = f"{config.autopilot.backend} on {config.autopilot.connection}"

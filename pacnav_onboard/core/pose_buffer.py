@@ -1,5 +1,5 @@
 """Recent own poses, to rotate each detection with the drone's pose at the detection's timestamp
-(DESIGN.md §3): a frame captured 100 ms ago while yawing at 1 rad/s is 0.1 rad off with the current pose."""
+(docs/design.md §3): a frame captured 100 ms ago while yawing at 1 rad/s is 0.1 rad off with the current pose."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from collections import deque
 
 import numpy as np
 
-from .messages import OwnState
+from pacnav_onboard.core.messages import OwnState
 
 
 def _time(state: OwnState) -> float:

@@ -11,10 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pacnav_onboard.command import saturate
-from pacnav_onboard.navigation import informed_navigation, informed_slowdown, uninformed_navigation
-from pacnav_onboard.navigator import NavigationContext, NavigationDecision, Navigator
-from pacnav_onboard.settings import PlannerSettings
+from pacnav_onboard.core.planning.command import saturate
+from pacnav_onboard.core.planning.navigation import informed_navigation, informed_slowdown, uninformed_navigation
+from pacnav_onboard.core.planning.navigator import NavigationContext, NavigationDecision, Navigator
+from pacnav_onboard.config.settings import PlannerSettings
 
 MOVING_SPEED_M_S = 0.1   # a neighbour slower than this has no heading to align with
 

@@ -21,13 +21,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pacnav_onboard.clock import Clock, SystemClock
-from pacnav_onboard.messages import VelocityCommand
-from pacnav_onboard.settings import AutopilotSettings
+from pacnav_onboard.service.clock import Clock, SystemClock
+from pacnav_onboard.core.messages import VelocityCommand
+from pacnav_onboard.config.settings import AutopilotSettings
 
-from .autopilot import AutopilotCommandError, AutopilotStatus, Flavour, Mode
-from .frames import ned_to_enu, enu_to_ned, yaw_enu_to_ned, yaw_ned_to_enu
-from .mavlink_session import (
+from drivers.autopilot import AutopilotCommandError, AutopilotStatus, Flavour, Mode
+from drivers.frames import ned_to_enu, enu_to_ned, yaw_enu_to_ned, yaw_ned_to_enu
+from drivers.mavlink_session import (
     AttitudeNed,
     AutopilotSession,
     CommandLong,
@@ -37,7 +37,7 @@ from .mavlink_session import (
     ParamSet,
     PositionTargetLocalNed,
 )
-from .mavlink_tables import FLAVOURS, LandedState, MavCmd, MavResult, MavState, MavType, ModeFlag
+from drivers.mavlink_tables import FLAVOURS, LandedState, MavCmd, MavResult, MavState, MavType, ModeFlag
 
 _AUTOPILOT_COMPONENT = 1
 _STREAM_GAP_S = 0.5
@@ -218,7 +218,7 @@ class _Vehicle:
 
 
 class FakeAutopilot:
-    """`AutopilotLink` with an in-memory vehicle. `clock` is a `pacnav_onboard.clock.Clock` (a
+    """`AutopilotLink` with an in-memory vehicle. `clock` is a `pacnav_onboard.service.clock.Clock` (a
     `FakeClock` in service tests); nothing happens between calls except the clock moving."""
 
     def __init__(self, settings: AutopilotSettings = AutopilotSettings(), *, flavour: Flavour = Flavour.PX4,

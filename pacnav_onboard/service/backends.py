@@ -3,9 +3,9 @@
 
 from __future__ import annotations
 
-from pacnav_onboard.settings import AutopilotSettings, OnboardConfig
+from pacnav_onboard.config.settings import AutopilotSettings, OnboardConfig
 
-from .autopilot import AutopilotLink
+from drivers.autopilot import AutopilotLink
 
 
 def open_autopilot(settings: AutopilotSettings | OnboardConfig) -> AutopilotLink:
@@ -14,11 +14,11 @@ def open_autopilot(settings: AutopilotSettings | OnboardConfig) -> AutopilotLink
     if isinstance(settings, OnboardConfig):
         settings = settings.autopilot
     if settings.backend == "pymavlink":
-        from .pymavlink_link import PymavlinkLink
+        from drivers.pymavlink_link import PymavlinkLink
 
         return PymavlinkLink(settings)
     if settings.backend == "mavsdk":
-        from .mavsdk_link import MavsdkLink
+        from drivers.mavsdk_link import MavsdkLink
 
         return MavsdkLink(settings)
     raise ValueError(f"autopilot.backend: unknown backend {settings.backend!r} (pymavlink, mavsdk)")

@@ -1,11 +1,11 @@
 """Multi-target neighbour tracker: body-frame detections → confirmed neighbour tracks in local ENU.
 
-Implements DESIGN.md §5. Per accepted frame:
+Implements docs/design.md §5. Per accepted frame:
 
 1. validate (time, observer pose, array shapes, staleness of the whole frame, then each detection:
    finite position, usable covariance, range) and count every rejection by reason — data never raises;
 2. rotate each detection from the body FLU frame into the local ENU frame with the observer's yaw and
-   position *at the frame's timestamp* (DESIGN.md §3), rotating and flooring its covariance too;
+   position *at the frame's timestamp* (docs/design.md §3), rotating and flooring its covariance too;
 3. delete tracks not updated for `delete_after_s`, then predict every track to the frame time with a
    constant-velocity Kalman filter (state x, y, z, vx, vy, vz; discrete white-noise acceleration from
    filterpy), all tracks in one call (filterpy's `KalmanFilter` equations, compiled as loops over the tracks);
@@ -37,9 +37,9 @@ from filterpy.common import Q_discrete_white_noise
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
-from .compiled import kernel
-from .messages import NO_TRACKS, DetectionFrame, TrackSet
-from .settings import TrackerSettings
+from pacnav_onboard.core.compiled import kernel
+from pacnav_onboard.core.messages import NO_TRACKS, DetectionFrame, TrackSet
+from pacnav_onboard.config.settings import TrackerSettings
 
 #: Reasons a detection (or a whole frame) is rejected; each is counted as ``rejected_<reason>``.
 REJECT_REASONS = ("time", "pose", "shape", "stale_frame", "nonfinite", "covariance", "range")
@@ -114,7 +114,7 @@ class _Tracks:
 
 
 class Tracker:
-    """Global-nearest-neighbour multi-target tracker with M-of-N confirmation (DESIGN.md §5).
+    """Global-nearest-neighbour multi-target tracker with M-of-N confirmation (docs/design.md §5).
 
     `process` is called once per detection frame with the observer's pose at that frame's time;
     `confirmed` is called whenever the planner needs the neighbours, at its own time.
@@ -171,7 +171,7 @@ class Tracker:
     def process(self, frame: DetectionFrame, position_enu_m: np.ndarray, yaw_rad: float) -> FrameReport:
         """Fuse one detection frame; `position_enu_m` (3,) and `yaw_rad` (ENU, 0 = east, CCW positive)
         are the observer's pose at `frame.t_s`, supplied by the caller because only it knows the pose
-        history (DESIGN.md §3: detections are rotated with the yaw at their timestamp).
+        history (docs/design.md §3: detections are rotated with the yaw at their timestamp).
 
         A frame slightly older than the newest processed one (by at most `max_frame_age_s`) is still
         used: every track is predicted *backwards* to its time. The constant-velocity mean transition is

@@ -13,10 +13,10 @@ from typing import Mapping, Protocol
 
 import numpy as np
 
-from .messages import TrackSet
-from .navigation import horizontal_distances
-from .path_history import PathHistories
-from .settings import PlannerSettings
+from pacnav_onboard.core.messages import TrackSet
+from pacnav_onboard.core.planning.navigation import horizontal_distances
+from pacnav_onboard.core.planning.path_history import PathHistories
+from pacnav_onboard.config.settings import PlannerSettings
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,4 +1,4 @@
-"""From u = n + c to the setpoint sent to the autopilot (paper eq. (3); DESIGN.md §4 Command)."""
+"""From u = n + c to the setpoint sent to the autopilot (paper eq. (3); docs/design.md §4 Command)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from .compiled import kernel
+from pacnav_onboard.core.compiled import kernel
 
 
 def saturate(vector_enu: np.ndarray, limit: float) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Path persistence γ_ij and path similarity σ_ijl (paper §III, eq. (2); DESIGN.md §4).
+"""Path persistence γ_ij and path similarity σ_ijl (paper §III, eq. (2); docs/design.md §4).
 
 Inputs are histories on the common grid of `path_history.PathHistories`: an array
 `samples[track, slot, 2]`, slot 0 newest, NaN where a track has no sample. A displacement is the
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .compiled import kernel
+from pacnav_onboard.core.compiled import kernel
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,7 +93,7 @@ def path_straightness(steps: PathSteps) -> np.ndarray:
     """Net displacement over path length across each history, in [0, 1] (1 = straight, ≈0 = a loop).
 
     Not in the paper: a drone circling a trunk keeps a high step-to-step cosine, and this is what tells
-    the loop apart (DESIGN.md §4, known pitfalls). Hovering (no path) counts as 0."""
+    the loop apart (docs/design.md §4, known pitfalls). Hovering (no path) counts as 0."""
     return _path_straightness(steps.length_m, steps.newest_enu_m, steps.oldest_enu_m)
 
 

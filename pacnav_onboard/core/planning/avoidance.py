@@ -1,4 +1,4 @@
-"""Collision avoidance c = K^c Σ_r c_r (paper eq. (6)–(8); DESIGN.md §4), horizontal plane."""
+"""Collision avoidance c = K^c Σ_r c_r (paper eq. (6)–(8); docs/design.md §4), horizontal plane."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from .compiled import kernel
+from pacnav_onboard.core.compiled import kernel
 
 
 def avoidance_vector(position_enu_m: np.ndarray, obstacles_enu_m: np.ndarray, previous_command_enu_m_s: np.ndarray,

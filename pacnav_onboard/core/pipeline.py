@@ -13,16 +13,16 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from .avoidance import avoidance_vector
-from .command import heading, horizontal_command, vertical_speed
-from .messages import DetectionFrame, OwnState, Scan, TrackSet, VelocityCommand
-from .navigator import NavigationContext, Navigator
-from .pacnav import PacnavNavigator
-from .path_history import PathHistories
-from .pose_buffer import PoseBuffer
-from .scan_obstacles import scan_obstacles_enu
-from .settings import OnboardConfig
-from .tracker import Tracker
+from pacnav_onboard.core.planning.avoidance import avoidance_vector
+from pacnav_onboard.core.planning.command import heading, horizontal_command, vertical_speed
+from pacnav_onboard.core.messages import DetectionFrame, OwnState, Scan, TrackSet, VelocityCommand
+from pacnav_onboard.core.planning.navigator import NavigationContext, Navigator
+from pacnav_onboard.core.planning.pacnav import PacnavNavigator
+from pacnav_onboard.core.planning.path_history import PathHistories
+from pacnav_onboard.core.pose_buffer import PoseBuffer
+from pacnav_onboard.core.scan_obstacles import scan_obstacles_enu
+from pacnav_onboard.config.settings import OnboardConfig
+from pacnav_onboard.core.tracking.tracker import Tracker
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,4 +1,4 @@
-"""Target candidates T_i[k] and the PACNav target choice (paper §III, eq. (1)–(2); DESIGN.md §4)."""
+"""Target candidates T_i[k] and the PACNav target choice (paper §III, eq. (1)–(2); docs/design.md §4)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .compiled import kernel
+from pacnav_onboard.core.compiled import kernel
 
 
 @dataclass(frozen=True, eq=False)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .settings import DEFAULT_HEADER, load_config
-from .settings_schema import SettingsError, render_toml
+from pacnav_onboard.config.settings import DEFAULT_HEADER, load_config
+from pacnav_onboard.config.schema import SettingsError, render_toml
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     except SettingsError as exc:
         print(exc, file=sys.stderr)
         return 2
-    from .service import run   # the asyncio shell and its drivers load only when the service runs
+    from pacnav_onboard.service.service import run   # the asyncio shell and its drivers load only when the service runs
 
     return run(config)
 

@@ -1,4 +1,4 @@
-"""Navigation vector n = f_ig n_I + (1 − f_ig) n_U (paper eq. (4)–(5); DESIGN.md §4), horizontal plane."""
+"""Navigation vector n = f_ig n_I + (1 − f_ig) n_U (paper eq. (4)–(5); docs/design.md §4), horizontal plane."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from .compiled import kernel
+from pacnav_onboard.core.compiled import kernel
 
 
 @kernel
@@ -58,7 +58,7 @@ def uninformed_navigation(position_enu_m: np.ndarray, target_enu_m: np.ndarray, 
                           proximity_radius_m: float) -> np.ndarray:
     """n_U = K^n (a_n − p_i) towards d_i[k], with the component pointing at each neighbour whose
     clearance δ = ‖p̌_ij − p_i‖ − r is below R^f scaled by (δ/R^f)^8, so a follower does not run into
-    the drone ahead (reference behaviour; DESIGN.md §4)."""
+    the drone ahead (reference behaviour; docs/design.md §4)."""
     neighbours = np.ascontiguousarray(neighbours_enu_m, dtype=float).reshape(-1, 2)
     return np.array(_uninformed_navigation(
         float(position_enu_m[0]), float(position_enu_m[1]), float(target_enu_m[0]), float(target_enu_m[1]),

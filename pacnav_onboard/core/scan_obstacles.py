@@ -1,4 +1,4 @@
-"""Obstacle points O_i[k] from a planar range scan: one point per obstacle (DESIGN.md §4).
+"""Obstacle points O_i[k] from a planar range scan: one point per obstacle (docs/design.md §4).
 
 Each beam that hits gives a point; consecutive hits closer than the cluster gap are one obstacle, and
 the obstacle is represented by its nearest point. Feeding every beam into the avoidance sum would
@@ -11,8 +11,8 @@ import math
 
 import numpy as np
 
-from .compiled import kernel
-from .messages import Scan
+from pacnav_onboard.core.compiled import kernel
+from pacnav_onboard.core.messages import Scan
 
 
 def scan_obstacles_enu(scan: Scan, position_enu_m: np.ndarray, yaw_rad: float, cluster_gap_m: float) -> np.ndarray:
