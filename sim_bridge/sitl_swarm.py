@@ -35,17 +35,13 @@ from drivers.payloads import Reject, Telemetry
 from drivers.sensor_source import Channel
 from drivers.zenoh_io import key_expr, session_config
 from pacnav_onboard.core.messages import DetectionFrame, Scan
-from pacnav_onboard.config.settings import ZenohSettings
+from pacnav_onboard.config.settings import AutopilotSettings, ZenohSettings
 
 from . import sensors
 from .scenario import Scenario
 from .vehicle_emulator import VehicleEmulator
 from .vehicles import FleetState, VehicleParams, step_fleet
 from .world import World
-
-#: a drone counts as airborne once armed and within this of its take-off height (the service's tolerance)
-AIRBORNE_TOLERANCE_M = 0.3
-
 
 class EpisodeEnd:
     ARRIVED = "arrived"          # every drone within the arrival radius
@@ -65,6 +61,8 @@ class Episode:
     timeout_s: float
     airborne_height_m: float
     startup_timeout_s: float
+    #: a drone counts as airborne once armed and within this of its take-off height (the service's rule)
+    airborne_tolerance_m: float = AutopilotSettings.takeoff_tolerance_m
     airborne_at_s: list[float | None] = field(init=False)
     start_s: float | None = field(default=None, init=False)   # the clock's zero: all airborne
     end_s: float | None = field(default=None, init=False)
@@ -87,7 +85,7 @@ class Episode:
         if self.ended:
             return None
         for i in range(self.count):
-            if self.airborne_at_s[i] is None and armed[i] and heights_m[i] >= self.airborne_height_m - AIRBORNE_TOLERANCE_M:
+            if self.airborne_at_s[i] is None and armed[i] and heights_m[i] >= self.airborne_height_m - self.airborne_tolerance_m:
                 self.airborne_at_s[i] = t_s
         if self.start_s is None and all(t is not None for t in self.airborne_at_s):
             self.start_s = t_s

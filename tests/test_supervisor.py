@@ -1,12 +1,12 @@
 """The lifecycle and failsafe state machine, driven tick by tick with hand-made inputs."""
 
 import math
-from dataclasses import replace
 
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from pacnav_onboard.config.settings import OnboardConfig, ServiceSettings
 from pacnav_onboard.core.messages import VelocityCommand
 from pacnav_onboard.supervisor.supervisor import (
     Action,
@@ -14,15 +14,18 @@ from pacnav_onboard.supervisor.supervisor import (
     Outcome,
     Phase,
     Request,
-    SupervisorConfig,
     SupervisorState,
     on_fault,
     step,
 )
 
-CONFIG = SupervisorConfig(auto_start=True, state_timeout_s=0.5, scan_timeout_s=0.5, takeoff_altitude_m=2.0,
-                          takeoff_timeout_s=30.0, prestream_s=1.2, retry_delay_s=3.0, shutdown_timeout_s=1.5,
-                          shutdown_action=Action.HOLD)
+def configured(**service) -> OnboardConfig:
+    """The defaults (0.5 s state and scan timeouts, 2 m take-off, 1.2 s pre-stream, hold on shutdown) with
+    auto take-off on and `service` keys overridden."""
+    return OnboardConfig(service=ServiceSettings(**{"auto_takeoff": True, **service}))
+
+
+CONFIG = configured()
 DT = 0.05
 GO = VelocityCommand(np.array([1.0, 0.0, 0.0]), 0.3)
 
@@ -97,7 +100,7 @@ def test_full_lifecycle_to_navigation_streams_the_pipeline_command():
 
 
 def test_without_auto_start_waits_for_an_operator_start():
-    d = Drive(replace(CONFIG, auto_start=False))
+    d = Drive(configured(auto_takeoff=False))
     outs = d.run(5.0)
     assert d.phase is Phase.READY and not any(o.actions for o in outs)
     d.tick(requests=(Request.START,))
@@ -197,10 +200,10 @@ def test_sigterm_hold_that_never_answers_exits_at_the_deadline():
 
 
 def test_sigterm_lands_when_configured_and_exits_at_once_when_not_commanding():
-    d = Drive(replace(CONFIG, shutdown_action=Action.LAND))
+    d = Drive(configured(shutdown_action="land"))
     fly_to_navigating(d)
     assert d.tick(shutdown=True).actions == (Action.LAND,)
-    idle = Drive(replace(CONFIG, auto_start=False))
+    idle = Drive(configured(auto_takeoff=False))
     idle.tick()
     out = idle.tick(shutdown=True)
     assert out.exit_code == 0 and out.command is None and not out.actions
@@ -237,7 +240,7 @@ def test_refused_offboard_is_retried_and_the_stream_continues():
 
 
 def test_take_off_that_never_reaches_the_height_streams_from_where_it_is():
-    d = Drive(replace(CONFIG, takeoff_timeout_s=2.0))
+    d = Drive(configured(takeoff_timeout_s=2.0))
     d.tick()
     d.tick()
     d.vehicle.update(armed=True)
@@ -266,7 +269,7 @@ def test_fault_failsafe_zeroes_and_holds_only_when_commanding():
     fly_to_navigating(d)
     out = on_fault(d.state, observe(d.t, in_air=True), CONFIG)
     assert is_zero(out.command) and out.actions == (Action.HOLD,) and out.exit_code == 1
-    idle = Drive(replace(CONFIG, auto_start=False))
+    idle = Drive(configured(auto_takeoff=False))
     idle.tick()
     out = on_fault(idle.state, observe(idle.t), CONFIG)
     assert out.command is None and not out.actions and out.exit_code == 1

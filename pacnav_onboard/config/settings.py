@@ -94,6 +94,8 @@ class AutopilotSettings:
     heartbeat_timeout_s: float = param(3.0, "autopilot heartbeat silence that counts as link loss, s", gt=0)
     offboard_prestream_s: float = param(1.2, "PX4: setpoints streamed before asking for OFFBOARD, s", ge=1.0)
     takeoff_altitude_m: float = param(2.0, "take-off height above home, m", gt=0)
+    takeoff_tolerance_m: float = param(
+        0.3, "take-off counts as done within this of the take-off height (estimators and autopilots differ), m", ge=0)
     reconnect_backoff_max_s: float = param(5.0, "upper bound of the reconnect backoff, s", gt=0)
 
 

@@ -192,7 +192,6 @@ class Service:
         self.config, self.clock, self.link = config, clock, link
         self.sensors, self.telemetry, self.notifier = sensors, telemetry, notifier
         self.pipeline = pipeline if pipeline is not None else Pipeline(config)
-        self.sv_config = sv.SupervisorConfig.from_config(config)
         self.sv_state = sv.SupervisorState()
         self.counters: collections.Counter[str] = collections.Counter()
         self.inbox = Inbox(config.service.detection_queue_frames, self.counters)
@@ -292,7 +291,7 @@ class Service:
         inputs = _inputs(status, now, wall, scan, self._yaw_rad, result.command if result else None,
                          requests, outcomes, self.shutdown_requested)
         previous_phase = self.sv_state.phase
-        self.sv_state, out = sv.step(self.sv_state, inputs, self.sv_config)
+        self.sv_state, out = sv.step(self.sv_state, inputs, self.config)
         self._last_inputs, self._last_output = inputs, out
 
         if out.heartbeat:
@@ -365,7 +364,7 @@ class Service:
         """After a crash: zero velocity and hold (if this service was commanding), bounded in time."""
         if self._last_inputs is None:
             return
-        out = sv.on_fault(self.sv_state, self._last_inputs, self.sv_config)
+        out = sv.on_fault(self.sv_state, self._last_inputs, self.config)
         try:
             if out.command is not None:
                 self.link.send_velocity(out.command)

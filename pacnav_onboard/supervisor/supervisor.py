@@ -56,29 +56,12 @@ class Outcome:
 COMMANDING = frozenset({Phase.ARMING, Phase.TAKING_OFF, Phase.PRESTREAM, Phase.NAVIGATING})
 
 
-@dataclass(frozen=True)
-class SupervisorConfig:
-    auto_start: bool
-    state_timeout_s: float
-    scan_timeout_s: float
-    takeoff_altitude_m: float
-    takeoff_timeout_s: float
-    prestream_s: float
-    retry_delay_s: float
-    shutdown_timeout_s: float
-    shutdown_action: Action
-    heartbeat_period_s: float = 1.0
-    #: take-off counts as done within this of the take-off height (estimators and autopilots differ)
-    takeoff_tolerance_m: float = 0.3
+#: MAVLink's heartbeat rate (1 Hz), which autopilots use to judge a companion's link
+HEARTBEAT_PERIOD_S = 1.0
 
-    @classmethod
-    def from_config(cls, config: OnboardConfig) -> SupervisorConfig:
-        s, a = config.service, config.autopilot
-        return cls(auto_start=s.auto_takeoff, state_timeout_s=s.state_timeout_s, scan_timeout_s=s.scan_timeout_s,
-                   takeoff_altitude_m=a.takeoff_altitude_m, takeoff_timeout_s=s.takeoff_timeout_s,
-                   prestream_s=a.offboard_prestream_s, retry_delay_s=s.retry_delay_s,
-                   shutdown_timeout_s=s.shutdown_timeout_s,
-                   shutdown_action=Action.LAND if s.shutdown_action == "land" else Action.HOLD)
+
+def shutdown_action(config: OnboardConfig) -> Action:
+    return Action.LAND if config.service.shutdown_action == "land" else Action.HOLD
 
 
 @dataclass(frozen=True, eq=False)
@@ -144,15 +127,15 @@ class _Tick:
 
     i: Inputs
     s: SupervisorState
-    c: SupervisorConfig
+    c: OnboardConfig
 
     @property
     def state_fresh(self) -> bool:
-        return self.i.state_age_s <= self.c.state_timeout_s
+        return self.i.state_age_s <= self.c.service.state_timeout_s
 
     @property
     def scan_fresh(self) -> bool:
-        return self.i.scan_age_s <= self.c.scan_timeout_s
+        return self.i.scan_age_s <= self.c.service.scan_timeout_s
 
     def outcome(self, action: Action) -> Outcome | None:
         if self.s.pending is not action:
@@ -170,11 +153,11 @@ class _Tick:
     @property
     def at_height(self) -> bool:
         alt = self.i.altitude_m
-        return self.i.in_air and alt is not None and alt >= self.c.takeoff_altitude_m - self.c.takeoff_tolerance_m
+        return self.i.in_air and alt is not None and alt >= self.c.autopilot.takeoff_altitude_m - self.c.autopilot.takeoff_tolerance_m
 
     @property
     def takeoff_overdue(self) -> bool:
-        return self.i.now_s - self.s.since_s > self.c.takeoff_timeout_s
+        return self.i.now_s - self.s.since_s > self.c.service.takeoff_timeout_s
 
     @property
     def may_act(self) -> bool:
@@ -182,7 +165,7 @@ class _Tick:
 
     @property
     def start_due(self) -> bool:
-        wanted = self.s.start_wanted or (self.c.auto_start and not self.s.auto_start_used)
+        wanted = self.s.start_wanted or (self.c.service.auto_takeoff and not self.s.auto_start_used)
         return wanted and self.may_act and self.state_fresh
 
 
@@ -218,7 +201,7 @@ RULES: tuple[_Rule, ...] = (
     _Rule(Phase.PRESTREAM, lambda t: t.failed(Action.START_OFFBOARD), None, event="offboard refused", retry=True),
     # accepted, but the mode has not shown up yet: ask again after the retry delay if it never does
     _Rule(Phase.PRESTREAM, lambda t: t.succeeded(Action.START_OFFBOARD), None, retry=True),
-    _Rule(Phase.PRESTREAM, lambda t: (t.may_act and t.state_fresh and t.i.now_s - t.s.since_s >= t.c.prestream_s),
+    _Rule(Phase.PRESTREAM, lambda t: (t.may_act and t.state_fresh and t.i.now_s - t.s.since_s >= t.c.autopilot.offboard_prestream_s),
           None, Action.START_OFFBOARD, "asking for offboard", retry=True),
     _Rule(Phase.LINK_LOST, lambda t: t.i.link_up and t.state_fresh and t.i.offboard, Phase.NAVIGATING,
           event="link back, still offboard: navigating"),
@@ -228,7 +211,7 @@ RULES: tuple[_Rule, ...] = (
           event="link back, on the ground"),
     _Rule(Phase.LINK_LOST, lambda t: t.i.link_up and t.state_fresh, Phase.READY,
           event="link back in a mode this service does not fight: not commanding", gives_up=True),
-    _Rule(Phase.STOPPING, lambda t: t.outcome(t.c.shutdown_action) is not None or t.i.now_s >= t.s.stop_deadline_s,
+    _Rule(Phase.STOPPING, lambda t: t.outcome(shutdown_action(t.c)) is not None or t.i.now_s >= t.s.stop_deadline_s,
           Phase.DONE, event="stopped"),
 )
 
@@ -244,9 +227,9 @@ def _overrides(t: _Tick) -> tuple[SupervisorState, list[Action], list[str]] | No
         return s, [], []
     if i.shutdown and s.phase is not Phase.STOPPING:
         if s.phase in COMMANDING and i.link_up and i.in_air:
-            stopping = replace(_enter(s, Phase.STOPPING, i.now_s), pending=c.shutdown_action,
-                               stop_deadline_s=i.now_s + c.shutdown_timeout_s)
-            return stopping, [c.shutdown_action], [f"shutdown: zero velocity, {c.shutdown_action.value}"]
+            stopping = replace(_enter(s, Phase.STOPPING, i.now_s), pending=shutdown_action(c),
+                               stop_deadline_s=i.now_s + c.service.shutdown_timeout_s)
+            return stopping, [shutdown_action(c)], [f"shutdown: zero velocity, {shutdown_action(c).value}"]
         return _enter(s, Phase.DONE, i.now_s), [], ["shutdown: not commanding, exiting"]
     if not i.link_up:
         if s.phase in COMMANDING:
@@ -282,7 +265,7 @@ def _apply_rules(t: _Tick) -> tuple[SupervisorState, list[Action], list[str]]:
             nxt = replace(nxt, auto_start_used=True, start_wanted=False, external=False)
         if rule.retry:
             # back to READY after a failure means: start again once the delay is over
-            nxt = replace(nxt, retry_at_s=now + t.c.retry_delay_s,
+            nxt = replace(nxt, retry_at_s=now + t.c.service.retry_delay_s,
                           start_wanted=nxt.start_wanted or rule.to is Phase.READY)
         if rule.gives_up:
             nxt = replace(nxt, external=True, start_wanted=False)
@@ -305,7 +288,7 @@ def _command(t: _Tick, phase: Phase) -> tuple[VelocityCommand | None, str | None
     return t.i.command, None
 
 
-def step(state: SupervisorState, inputs: Inputs, config: SupervisorConfig) -> tuple[SupervisorState, Output]:
+def step(state: SupervisorState, inputs: Inputs, config: OnboardConfig) -> tuple[SupervisorState, Output]:
     """Advance the supervisor by one control tick."""
     tick = _Tick(inputs, state, config)
     nxt, actions, events = _overrides(tick) or _apply_rules(tick)
@@ -316,8 +299,8 @@ def step(state: SupervisorState, inputs: Inputs, config: SupervisorConfig) -> tu
     # 1 µs of slack: ticks land on a float grid, and rounding must not slip a beat by a whole tick
     heartbeat = nxt.phase is not Phase.DONE and inputs.now_s >= nxt.next_heartbeat_s - 1e-6
     if heartbeat:  # on a fixed grid; resynchronised after a stall rather than sent in a burst
-        due = nxt.next_heartbeat_s + config.heartbeat_period_s
-        nxt = replace(nxt, next_heartbeat_s=due if due > inputs.now_s else inputs.now_s + config.heartbeat_period_s)
+        due = nxt.next_heartbeat_s + HEARTBEAT_PERIOD_S
+        nxt = replace(nxt, next_heartbeat_s=due if due > inputs.now_s else inputs.now_s + HEARTBEAT_PERIOD_S)
 
     health = Health(phase=nxt.phase, link_up=inputs.link_up, state_fresh=tick.state_fresh,
                     scan_fresh=tick.scan_fresh, streaming=command is not None, failsafe=failsafe,
@@ -326,12 +309,12 @@ def step(state: SupervisorState, inputs: Inputs, config: SupervisorConfig) -> tu
                        events=tuple(events), exit_code=0 if nxt.phase is Phase.DONE else None)
 
 
-def on_fault(state: SupervisorState, inputs: Inputs, config: SupervisorConfig) -> Output:
+def on_fault(state: SupervisorState, inputs: Inputs, config: OnboardConfig) -> Output:
     """What to do when the service is crashing: if it was commanding a flying vehicle, a zero velocity
     and the shutdown action (hold or land), so the autopilot does not fly on the last setpoint."""
     commanding = state.phase in COMMANDING | {Phase.STOPPING} and inputs.link_up
     health = Health(phase=state.phase, link_up=inputs.link_up, state_fresh=False, scan_fresh=False,
                     streaming=commanding, failsafe="fault", external_control=state.external)
     return Output(command=VelocityCommand.stop(inputs.yaw_rad) if commanding else None,
-                  actions=(config.shutdown_action,) if commanding and inputs.in_air else (),
+                  actions=(shutdown_action(config),) if commanding and inputs.in_air else (),
                   heartbeat=False, health=health, events=("fault: failsafe",), exit_code=1)
