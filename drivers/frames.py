@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 
+from pacnav_onboard.core.angles import wrap_angle
+
 _ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 _FLU_FRD = np.diag([1.0, -1.0, -1.0])
 
@@ -38,16 +40,11 @@ def frd_to_flu(vector_frd) -> np.ndarray:
     return np.asarray(vector_frd, dtype=float) @ _FLU_FRD.T
 
 
-def _wrap_rad(angle_rad: float) -> float:
-    """Wrap to [-π, π)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def yaw_enu_to_ned(yaw_enu_rad: float) -> float:
     """Heading in ENU (0 = east, CCW+) → MAVLink yaw (0 = north, CW+), wrapped to [-π, π)."""
-    return _wrap_rad(math.pi / 2.0 - yaw_enu_rad)
+    return wrap_angle.py_func(math.pi / 2.0 - yaw_enu_rad)
 
 
 def yaw_ned_to_enu(yaw_ned_rad: float) -> float:
     """MAVLink yaw (0 = north, CW+) → heading in ENU (0 = east, CCW+), wrapped to [-π, π)."""
-    return _wrap_rad(math.pi / 2.0 - yaw_ned_rad)
+    return wrap_angle.py_func(math.pi / 2.0 - yaw_ned_rad)

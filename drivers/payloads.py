@@ -293,7 +293,5 @@ def decode_telemetry(data: bytes) -> Telemetry | Reject:
         counters={k: v for k, v in counters.items() if isinstance(v, int)})
 
 
-ENCODERS = {Kind.DETECTIONS: encode_detections, Kind.SCAN: encode_scan, Kind.TELEMETRY: encode_telemetry,
-            Kind.REQUEST: encode_request}
 DECODERS = {Kind.DETECTIONS: decode_detections, Kind.SCAN: decode_scan, Kind.TELEMETRY: decode_telemetry,
             Kind.REQUEST: decode_request}

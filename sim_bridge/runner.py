@@ -79,6 +79,12 @@ def vehicle_params(scenario: Scenario) -> VehicleParams:
                          drift_std_m_per_sqrt_s=d.drift_std_m_per_sqrt_s)
 
 
+def run_rngs(seed: int) -> list[np.random.Generator]:
+    """The run's independent random streams (world, detections, LiDAR, odometry) drawn from its seed; the
+    SITL draws its world from the same streams, so a seed gives both the same forest and swarm."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4)]
+
+
 def run_episode(scenario: Scenario, seed: int | None = None, controller: str | None = None,
                 config: OnboardConfig | None = None) -> RunResult:
     """Fly one episode. `seed` defaults to the scenario's, `controller` to its [controller] name, `config`
@@ -87,8 +93,7 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
     seed = scenario.seed if seed is None else seed
     controller = scenario.controller.name if controller is None else controller
     base = OnboardConfig() if config is None else config
-    world_rng, detect_rng, lidar_rng, odometry_rng = (
-        np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
+    world_rng, detect_rng, lidar_rng, odometry_rng = run_rngs(seed)
     world = make_world(scenario, world_rng)
     n = scenario.swarm.count
     planner = scenario.planner_settings(base.planner)

@@ -14,11 +14,11 @@ import math
 
 import numpy as np
 
+from pacnav_onboard.core.angles import wrap_angle
 from pacnav_onboard.core.compiled import kernel
 from pacnav_onboard.core.messages import DetectionFrame, Scan
 
 from .scenario import DetectionSpec, LidarSpec
-from .vehicles import wrap_angle
 from .world import Forest
 
 FALSE_ALARM_HEIGHT_STD_M = 0.3  # false detections scatter around the observer's height
@@ -34,7 +34,7 @@ def visible_pairs(forest: Forest, positions_world_m: np.ndarray, yaws_rad: np.nd
     directed = np.argwhere(visible)          # row-major: sorted by observer, then target
     if spec.fov_deg < 360.0 and len(directed):
         rel = positions[directed[:, 1]] - positions[directed[:, 0]]
-        bearing = wrap_angle(np.arctan2(rel[:, 1], rel[:, 0]) - yaws_rad[directed[:, 0]])
+        bearing = wrap_angle.py_func(np.arctan2(rel[:, 1], rel[:, 0]) - yaws_rad[directed[:, 0]])
         directed = directed[np.abs(bearing) <= np.radians(spec.fov_deg) / 2]
     return directed
 
@@ -143,7 +143,7 @@ def _frame_rows(positions, cos_yaw, sin_yaw, pairs, noise, alarm_owner, alarm_x,
 
 def beam_angles_rad(beams: int) -> np.ndarray:
     """Body-frame beam directions, evenly spread over 360° starting straight ahead."""
-    return wrap_angle(np.arange(beams) * (2 * np.pi / beams))
+    return wrap_angle.py_func(np.arange(beams) * (2 * np.pi / beams))
 
 
 def cast_rays(origins_m: np.ndarray, yaws_rad: np.ndarray, beams: int, centers_m: np.ndarray,

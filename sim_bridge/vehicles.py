@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pacnav_onboard.core.angles import wrap_angle
 from pacnav_onboard.core.compiled import kernel
 
 
@@ -43,12 +44,6 @@ def initial_state(position_world_m, yaw_rad: float = 0.0, origin_world_m=None) -
     p = np.asarray(position_world_m, dtype=float).copy()
     origin = p.copy() if origin_world_m is None else np.asarray(origin_world_m, dtype=float).copy()
     return VehicleState(p, np.zeros(3), float(yaw_rad), origin, np.zeros(3))
-
-
-@kernel
-def wrap_angle(a):
-    """Angles (a float or an array of them) wrapped into [−π, π)."""
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 @dataclass(frozen=True, eq=False)

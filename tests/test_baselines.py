@@ -4,13 +4,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from pacnav_onboard.core.messages import Track, TrackSet
+from pacnav_onboard.core.messages import Track
 from pacnav_onboard.core.planning.navigator import NavigationContext
 from pacnav_onboard.core.planning.path_history import PathHistories
 from pacnav_onboard.config.settings import PlannerSettings
 from pacnav_onboard.core.planning.baselines import (
     BoidsNavigator, CouzinNavigator, CouzinParams, NearestNavigator, make_navigator,
 )
+from tests.builders import track_set
 
 S = PlannerSettings()
 
@@ -22,7 +23,7 @@ def track(i, xy, v=(0.0, 0.0)):
 def context(tracks, goal=None, position=(0.0, 0.0), velocity=(0.0, 0.0)):
     return NavigationContext(
         t_s=0.0, position_enu_m=np.array(position, float), velocity_enu_m_s=np.array(velocity, float),
-        previous_command_enu_m_s=np.zeros(2), tracks=TrackSet.of(tracks), histories=PathHistories(4.0, 0.5),
+        previous_command_enu_m_s=np.zeros(2), tracks=track_set(tracks), histories=PathHistories(4.0, 0.5),
         goal_enu_m=None if goal is None else np.array(goal, float), settings=S)
 
 

@@ -6,6 +6,7 @@ import pytest
 from pacnav_onboard.core.messages import NO_TRACKS, DetectionFrame, OwnState, Track, TrackSet
 from pacnav_onboard.config.settings import TrackerSettings
 from pacnav_onboard.core.tracking.tracker import Tracker
+from tests.builders import track_set
 
 
 def test_shape_errors_name_the_field():
@@ -20,7 +21,7 @@ def test_shape_errors_name_the_field():
 def test_a_track_set_holds_its_tracks_row_by_row_read_only():
     a = Track(3, 1.0, np.array([1.0, 2.0, 3.0]), np.array([0.5, 0.0, 0.0]), np.eye(3), identity=9, last_update_s=0.9)
     b = Track(5, 1.0, np.array([-1.0, 0.0, 2.0]), np.zeros(3), 2 * np.eye(3))
-    tracks = TrackSet.of([a, b])
+    tracks = track_set([a, b])
     assert len(tracks) == 2 and tracks.track_ids == (3, 5)
     assert tracks.position_enu_m.tolist() == [[1.0, 2.0, 3.0], [-1.0, 0.0, 2.0]]
     assert tracks.identities.tolist() == [9, -1]
@@ -30,7 +31,7 @@ def test_a_track_set_holds_its_tracks_row_by_row_read_only():
     assert tracks[-1].track_id == 5
     with pytest.raises(ValueError):
         tracks.position_enu_m[0, 0] = 0.0
-    assert len(TrackSet.of([])) == 0 and list(NO_TRACKS) == []
+    assert len(track_set([])) == 0 and list(NO_TRACKS) == []
 
 
 def test_the_trackers_set_is_frozen_and_not_shared_with_its_filters():

@@ -2,8 +2,9 @@
 
 import numpy as np
 
-from pacnav_onboard.core.messages import Track, TrackSet
+from pacnav_onboard.core.messages import Track
 from pacnav_onboard.core.planning.path_history import PathHistories
+from tests.builders import track_set
 
 
 def history(h, track_id):
@@ -17,7 +18,7 @@ def track(track_id, x, y=0.0):
 
 
 def tracks(*each):
-    return TrackSet.of(each)
+    return track_set(each)
 
 
 def test_samples_on_the_grid_newest_first_within_the_window():

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -162,16 +162,6 @@ class TrackSet:
              frozen_array(self.position_covariance_m2, (n, 3, 3), "position_covariance_m2"))
         _set(self, "identities", frozen_array(self.identities, (n,), "identities", dtype=np.int64))
         _set(self, "last_update_s", frozen_array(self.last_update_s, (n,), "last_update_s"))
-
-    @classmethod
-    def of(cls, tracks: Iterable[Track]) -> TrackSet:
-        """The set holding `tracks` (in the order given)."""
-        tracks = tuple(tracks)
-        return cls(tuple(t.track_id for t in tracks), [t.t_s for t in tracks],
-                   np.reshape([t.position_enu_m for t in tracks], (-1, 3)),
-                   np.reshape([t.velocity_enu_m_s for t in tracks], (-1, 3)),
-                   np.reshape([t.position_covariance_m2 for t in tracks], (-1, 3, 3)),
-                   np.array([t.identity for t in tracks], dtype=np.int64), [t.last_update_s for t in tracks])
 
     @classmethod
     def _of_fresh_arrays(cls, track_ids: tuple[int, ...], t_s: np.ndarray, position_enu_m: np.ndarray,

@@ -8,6 +8,7 @@ from collections import deque
 
 import numpy as np
 
+from pacnav_onboard.core.angles import wrap_angle
 from pacnav_onboard.core.messages import OwnState
 
 
@@ -44,5 +45,5 @@ class PoseBuffer:
             return states[k].position_enu_m, states[k].yaw_rad
         a, b = states[k - 1], states[k]
         w = (t_s - a.t_s) / (b.t_s - a.t_s)
-        dyaw = (b.yaw_rad - a.yaw_rad + np.pi) % (2 * np.pi) - np.pi
+        dyaw = wrap_angle.py_func(b.yaw_rad - a.yaw_rad)
         return a.position_enu_m + w * (b.position_enu_m - a.position_enu_m), a.yaw_rad + w * dyaw

@@ -1,0 +1,19 @@
+"""Values built by hand for tests."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+from pacnav_onboard.core.messages import Track, TrackSet
+
+
+def track_set(tracks: Iterable[Track]) -> TrackSet:
+    """The set holding `tracks` (in the order given), as the tracker would hand it over."""
+    tracks = tuple(tracks)
+    return TrackSet(tuple(t.track_id for t in tracks), [t.t_s for t in tracks],
+                    np.reshape([t.position_enu_m for t in tracks], (-1, 3)),
+                    np.reshape([t.velocity_enu_m_s for t in tracks], (-1, 3)),
+                    np.reshape([t.position_covariance_m2 for t in tracks], (-1, 3, 3)),
+                    np.array([t.identity for t in tracks], dtype=np.int64), [t.last_update_s for t in tracks])
