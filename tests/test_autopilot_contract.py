@@ -25,6 +25,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from drivers.autopilot import AutopilotCommandError, Flavour, Mode
 from tests.fakes.autopilot import FakeAutopilot
 from drivers.pymavlink_link import PymavlinkLink
+from pacnav_onboard.service.backends import AUTOPILOT_BACKENDS
 from pacnav_onboard.core.messages import VelocityCommand
 from pacnav_onboard.config.settings import AutopilotSettings
 
@@ -34,7 +35,7 @@ from tests.mavlink_support import FAST_INTERVALS_S, FAST_PARAMETERS, emulator_th
 
 pytestmark = pytest.mark.timeout(60)
 
-BACKENDS = ["fake", "pymavlink", "mavsdk"]
+BACKENDS = ["fake", *AUTOPILOT_BACKENDS]
 COM_OF_LOSS_T_S = 1.0          # the emulator's and the fake's default, as PX4's
 
 
@@ -111,13 +112,7 @@ async def emulated_backend(backend: str, flavour: Flavour, start_cut: bool):
         if start_cut:
             set_silent(True)
         settings = _settings(port, flavour, backend)
-        if backend == "mavsdk":
-            from drivers.mavsdk_link import MavsdkLink
-
-            link_cm = MavsdkLink(settings)
-        else:
-            link_cm = PymavlinkLink(settings)
-        async with link_cm as link:
+        async with AUTOPILOT_BACKENDS[backend](settings) as link:
             yield Harness(
                 link, thread.clock, lambda: thread.snapshot().mode, lambda: thread.snapshot().position_enu_m,
                 setpoints_arrived, lambda: thread.snapshot().mode_commands_received,

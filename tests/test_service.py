@@ -18,7 +18,8 @@ from tests.fakes.sensor_bus import InMemoryBus
 from tests.fakes.clock import FakeClock
 from pacnav_onboard.core.messages import DetectionFrame, Scan
 from pacnav_onboard.service.sd_notify import Notifier
-from pacnav_onboard.service.service import Inbox, run_service
+from pacnav_onboard.service.inbox import Inbox
+from pacnav_onboard.service.service import run_service
 from pacnav_onboard.config.settings import AutopilotSettings, MissionSettings, OnboardConfig, ServiceSettings
 from pacnav_onboard.core.messages import Request
 
@@ -405,7 +406,8 @@ from tests.fakes.autopilot import FakeAutopilot
 from tests.fakes.sensor_bus import InMemoryBus
 from pacnav_onboard.service.clock import SystemClock
 from pacnav_onboard.core.messages import Scan
-from pacnav_onboard.service.service import configure_logging, run_service
+from pacnav_onboard.service.logs import configure_logging
+from pacnav_onboard.service.service import run_service
 from pacnav_onboard.config.settings import MissionSettings, OnboardConfig, ServiceSettings
 
 config = replace(OnboardConfig(), mission=MissionSettings(goal_enu_m=(40.0, 0.0)),
@@ -457,7 +459,8 @@ def test_sigterm_to_the_real_process_exits_cleanly_within_two_seconds():
 
 
 def test_failsafe_log_is_rate_limited_but_always_ends_on_the_current_state(caplog):
-    from pacnav_onboard.service.service import ChangeLog, _describe_failsafe
+    from pacnav_onboard.service.logs import ChangeLog
+    from pacnav_onboard.service.service import _describe_failsafe
 
     async def main():
         clock = FakeClock(start_s=0.0)

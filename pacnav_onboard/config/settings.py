@@ -86,7 +86,7 @@ class MissionSettings:
 class AutopilotSettings:
     """MAVLink link to the flight controller (docs/design.md §7)."""
 
-    backend: Literal["pymavlink", "mavsdk"] = param("pymavlink", "MAVLink implementation")
+    backend: Literal["pymavlink", "mavsdk"] = param("pymavlink", "MAVLink implementation (pacnav_onboard/service/backends.py)")
     connection: str = param("udpin:0.0.0.0:14540", "connection string: udpin:HOST:PORT, udpout:HOST:PORT, serial:DEV:BAUD")
     flavour: Literal["auto", "px4", "ardupilot"] = param("auto", "autopilot type; auto = from its heartbeat")
     system_id: int = param(0, "vehicle system id; 0 = take it from the autopilot's heartbeat", ge=0, le=255)
@@ -114,6 +114,7 @@ class ServiceSettings:
     """Lifecycle and failsafes of the onboard service (docs/design.md §8)."""
 
     uav: str = param("uav1", "this drone's name in key expressions and logs")
+    sensor_transport: Literal["zenoh"] = param("zenoh", "transport of the sensor inputs and the telemetry")
     state_timeout_s: float = param(0.5, "own state older than this → zero velocity, s", gt=0)
     scan_timeout_s: float = param(0.5, "scan older than this → zero velocity, s", gt=0)
     telemetry_rate_hz: float = param(5.0, "telemetry publishing rate, Hz", gt=0)

@@ -8,9 +8,7 @@ it. Setpoints and the heartbeat leave from the control loop only: if the loop st
 and the autopilot's own failsafe takes over instead of a thread flying on the last setpoint.
 
 Sensor data arrives on Zenoh's threads and crosses into the loop with `call_soon_threadsafe` into the
-`Inbox`. Overflow policy: detection frames queue up to service.detection_queue_frames between two ticks,
-beyond which the oldest are dropped and counted; the scan is a latest-value slot (a newer scan replaces an
-unconsumed one, counted); operator requests queue up to 8. Bad payloads are counted per reason and logged
+`Inbox` (`inbox.py`, with its overflow policy). Bad payloads are counted per reason and logged
 at most once per service.log_interval_s per kind.
 
 Exit codes: 0 after SIGTERM/SIGINT (zero velocity, hold or land, exit within 2 s); 1 after a crash in
@@ -24,9 +22,7 @@ import collections
 import contextlib
 import logging
 import math
-import os
 import signal
-import sys
 import time
 from typing import Any
 
@@ -35,15 +31,17 @@ from drivers.payloads import Reject, Telemetry, TrackSummary
 from drivers.sensor_source import Channel, SensorSource, TelemetrySink
 
 from pacnav_onboard.supervisor import supervisor as sv
+from pacnav_onboard.service.backends import open_autopilot, open_sensor_io
 from pacnav_onboard.service.clock import Clock, SystemClock
-from pacnav_onboard.core.messages import DetectionFrame, Request, Scan, VelocityCommand
+from pacnav_onboard.service.inbox import Inbox, LoopHandoff
+from pacnav_onboard.service.logs import ChangeLog, RateLimitedLog, configure_logging
+from pacnav_onboard.core.messages import Scan, VelocityCommand
 from pacnav_onboard.core.pipeline import Pipeline, PipelineOutput, warm_up
 from pacnav_onboard.service.sd_notify import Notifier
 from pacnav_onboard.config.settings import OnboardConfig
 
 log = logging.getLogger("pacnav.service")
 
-REQUEST_QUEUE = 8
 #: bounds the autopilot calls of the crash failsafe, so a dead link cannot hold up the exit
 FAULT_ACTION_TIMEOUT_S = 1.0
 
@@ -56,115 +54,10 @@ class _Exit(Exception):
         self.code = code
 
 
-class RateLimitedLog:
-    """At most one line per key per interval; the next line says how many were suppressed."""
-
-    def __init__(self, logger: logging.Logger, clock: Clock, interval_s: float) -> None:
-        self.logger, self.clock, self.interval_s = logger, clock, interval_s
-        self._last: dict[str, float] = {}
-        self._suppressed: collections.Counter[str] = collections.Counter()
-
-    def __call__(self, level: int, key: str, message: str) -> None:
-        now = self.clock.now()
-        if now - self._last.get(key, -math.inf) < self.interval_s:
-            self._suppressed[key] += 1
-            return
-        self._last[key] = now
-        suppressed = self._suppressed.pop(key, 0)
-        self.logger.log(level, message + (f" ({suppressed} similar suppressed)" if suppressed else ""))
-
-
-class ChangeLog:
-    """Logs a changing condition (e.g. the failsafe reason) at most once per interval, and always prints
-    the latest value within one interval, so the last line in the journal tells the truth."""
-
-    def __init__(self, logger: logging.Logger, clock: Clock, interval_s: float, describe) -> None:
-        self.logger, self.clock, self.interval_s, self.describe = logger, clock, interval_s, describe
-        self._value = None
-        self._changes = 0
-        self._last = -math.inf
-
-    def update(self, value) -> None:
-        """Call every tick with the current value."""
-        if value != self._value:
-            self._value, self._changes = value, self._changes + 1
-        now = self.clock.now()
-        if self._changes and now - self._last >= self.interval_s:
-            level, message = self.describe(value)
-            skipped = self._changes - 1
-            self.logger.log(level, message + (f" ({skipped} changes in between not logged)" if skipped else ""))
-            self._changes, self._last = 0, now
-
-
 def _describe_failsafe(failsafe: str | None) -> tuple[int, str]:
     if failsafe is None:
         return logging.INFO, "failsafe cleared: streaming the pipeline's command"
     return logging.WARNING, f"failsafe {failsafe}: streaming zero velocity"
-
-
-class Inbox:
-    """The latest inputs, owned by the loop thread (values arrive through `call_soon_threadsafe`)."""
-
-    def __init__(self, max_frames: int, counters: collections.Counter[str]) -> None:
-        self.frames: collections.deque[DetectionFrame] = collections.deque(maxlen=max_frames)
-        self.requests: collections.deque[Request] = collections.deque(maxlen=REQUEST_QUEUE)
-        self.scan: Scan | None = None
-        self._scan_consumed = True
-        self.counters = counters
-
-    def put_detections(self, frame: DetectionFrame) -> None:
-        self.counters["detections.received"] += 1
-        if len(self.frames) == self.frames.maxlen:
-            self.counters["detections.dropped"] += 1  # deque(maxlen) drops the oldest
-        self.frames.append(frame)
-
-    def put_scan(self, scan: Scan) -> None:
-        self.counters["scans.received"] += 1
-        if not self._scan_consumed:
-            self.counters["scans.replaced"] += 1
-        self.scan, self._scan_consumed = scan, False
-
-    def put_request(self, request: Request) -> None:
-        self.requests.append(request)
-
-    def take_frames(self) -> tuple[DetectionFrame, ...]:
-        frames = tuple(self.frames)
-        self.frames.clear()
-        return frames
-
-    def take_requests(self) -> tuple[Request, ...]:
-        requests = tuple(self.requests)
-        self.requests.clear()
-        return requests
-
-    def latest_scan(self) -> Scan | None:
-        self._scan_consumed = True
-        return self.scan
-
-
-class LoopHandoff:
-    """The SensorHandler given to the backend: runs on its threads, forwards into the loop."""
-
-    def __init__(self, loop: asyncio.AbstractEventLoop, inbox: Inbox, on_reject) -> None:
-        self._loop, self._inbox, self._on_reject = loop, inbox, on_reject
-
-    def _forward(self, fn, *args) -> None:
-        try:
-            self._loop.call_soon_threadsafe(fn, *args)
-        except RuntimeError:
-            pass  # the loop closed while Zenoh was still delivering: nobody is left to act on it
-
-    def on_detections(self, frame: DetectionFrame) -> None:
-        self._forward(self._inbox.put_detections, frame)
-
-    def on_scan(self, scan: Scan) -> None:
-        self._forward(self._inbox.put_scan, scan)
-
-    def on_request(self, request: Request) -> None:
-        self._forward(self._inbox.put_request, request)
-
-    def on_reject(self, channel: Channel, reject: Reject) -> None:
-        self._forward(self._on_reject, channel, reject)
 
 
 def state_age_s(status: AutopilotStatus) -> float:
@@ -423,44 +316,19 @@ async def run_service(config: OnboardConfig, *, clock: Clock = SystemClock(), au
                       sensors: SensorSource | None = None, telemetry: TelemetrySink | None = None,
                       notifier: Notifier | None = None, pipeline: Pipeline | None = None) -> int:
     """Run the service until SIGTERM/SIGINT (exit 0) or a crash (exit 1). Backends not given are opened
-    from the config: the autopilot link by `pacnav_onboard.service.backends.open_autopilot`, sensors and telemetry on Zenoh."""
+    from the config by the registries of `pacnav_onboard.service.backends`."""
     async with contextlib.AsyncExitStack() as stack:
         described = type(autopilot).__name__
         if autopilot is None:
-            from pacnav_onboard.service.backends import open_autopilot
-
             autopilot = open_autopilot(config)
             described = f"{config.autopilot.backend} on {config.autopilot.connection}"
         if sensors is None or telemetry is None:
-            from drivers.zenoh_io import ZenohIO
-
-            io = stack.enter_context(ZenohIO(config.zenoh, config.service.uav))
+            io = stack.enter_context(open_sensor_io(config))
             sensors, telemetry = sensors or io, telemetry or io
         link = await stack.enter_async_context(autopilot)
         service = Service(config, clock, link, sensors, telemetry, notifier or Notifier(), pipeline)
         log.info("started: uav %s, %g Hz, autopilot %s", config.service.uav, config.planner.rate_hz, described)
         return await service.run()
-
-
-class JournalFormatter(logging.Formatter):
-    """Plain lines; under journald (JOURNAL_STREAM set) prefixed with the syslog priority, '<4>', which
-    journald turns into the entry's priority. journald adds the timestamp, so none is printed."""
-
-    PRIORITY = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3, logging.CRITICAL: 2}
-
-    def __init__(self, journal: bool) -> None:
-        super().__init__("%(name)s: %(message)s" if journal else "%(asctime)s %(levelname)s %(name)s: %(message)s")
-        self.journal = journal
-
-    def format(self, record: logging.LogRecord) -> str:
-        line = super().format(record)
-        return f"<{self.PRIORITY.get(record.levelno, 6)}>{line}" if self.journal else line
-
-
-def configure_logging(level: int = logging.INFO) -> None:
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(JournalFormatter(journal="JOURNAL_STREAM" in os.environ))
-    logging.basicConfig(level=level, handlers=[handler], force=True)
 
 
 def run(config: OnboardConfig) -> int:
