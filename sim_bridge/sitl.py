@@ -56,7 +56,8 @@ from drivers.autopilot import Flavour
 from pacnav_onboard.core.pipeline import warm_up
 from pacnav_onboard.config.settings import OnboardConfig
 
-from .vehicle_emulator import EmulatorServer, EndpointConfig, VehicleEmulator, sitl_endpoint
+from .emulator.udp import EmulatorServer, EndpointConfig, sitl_endpoint
+from .emulator.vehicle import VehicleEmulator
 
 ZENOH_PORT = 7447
 STARTUP_TIMEOUT_S = 90.0     # world start → every drone airborne (process start, link, arm, take-off)

@@ -39,7 +39,7 @@ from pacnav_onboard.config.settings import ZenohSettings
 
 from . import sensors
 from .scenario import Scenario
-from .vehicle_emulator import VehicleEmulator
+from .emulator.vehicle import VehicleEmulator
 from .vehicles import FleetState, VehicleParams, step_fleet
 from .world import World
 

@@ -1,16 +1,19 @@
-"""Helpers shared by the MAVLink tests: free loopback ports, an emulator on its own thread, waiting."""
+"""Helpers shared by the MAVLink tests: free loopback ports, emulators on their own thread, waiting."""
 
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
 import socket
+import threading
 import time
-from typing import Callable, Iterator
+from typing import Callable, Iterator, Sequence
 
 from drivers.autopilot import Flavour
 from drivers.mavlink_tables import MsgId
-from sim_bridge.vehicle_emulator import EmulatorThread, EndpointConfig, VehicleEmulator
+from sim_bridge.emulator.udp import EmulatorServer, EndpointConfig, VehicleEndpoint
+from sim_bridge.emulator.vehicle import EmulatorSnapshot, VehicleEmulator
 
 # Quicker than the real defaults where the tests only wait (climb, landing, disarm); the failsafe
 # timings under test (COM_OF_LOSS_T, GUID_TIMEOUT) keep their real values.
@@ -19,6 +22,78 @@ FAST_PARAMETERS = {
     Flavour.ARDUPILOT: {"WPNAV_SPEED_UP": 200.0, "LAND_SPEED": 150, "DISARM_DELAY": 0},
 }
 FAST_INTERVALS_S = {MsgId.HEARTBEAT: 0.25}
+
+
+class EmulatorThread:
+    """An `EmulatorServer` on its own thread and event loop, so the client under test may block its
+    loop (the stalled-loop tests do) while the vehicles keep flying. A context manager; `call` runs a
+    function on the emulator thread and returns its result, which is how tests read and script the
+    emulators safely."""
+
+    def __init__(self, emulators: Sequence[VehicleEmulator], endpoints: Sequence[EndpointConfig], *,
+                 rate_hz: float = 50.0, clock: Callable[[], float] = time.monotonic) -> None:
+        self._server = EmulatorServer(emulators, endpoints, rate_hz=rate_hz, clock=clock)
+        self.clock = clock
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stop: asyncio.Event | None = None
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._main, name="vehicle-emulators", daemon=True)
+
+    @property
+    def emulators(self) -> list[VehicleEmulator]:
+        return self._server.emulators
+
+    def _main(self) -> None:
+        asyncio.run(self._serve())
+
+    async def _serve(self) -> None:
+        self._loop, self._stop = asyncio.get_running_loop(), asyncio.Event()
+        try:
+            async with self._server, asyncio.TaskGroup() as tasks:
+                ticker = tasks.create_task(self._server.run(), name="emulator-tick")
+                self._ready.set()
+                await self._stop.wait()
+                ticker.cancel()
+        except BaseException as error:   # surfaced to the test thread by __enter__
+            self._error = error
+            self._ready.set()
+
+    def __enter__(self) -> EmulatorThread:
+        self._thread.start()
+        self._ready.wait(10.0)
+        if self._error is not None:
+            raise self._error
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._loop is not None and self._stop is not None:
+            self._loop.call_soon_threadsafe(self._stop.set)
+        self._thread.join(10.0)
+
+    def call(self, fn: Callable, *args):
+        """Run `fn(*args)` on the emulator thread; returns its result."""
+        assert self._loop is not None
+        future: concurrent.futures.Future = concurrent.futures.Future()
+
+        def run() -> None:
+            try:
+                future.set_result(fn(*args))
+            except BaseException as error:
+                future.set_exception(error)
+
+        self._loop.call_soon_threadsafe(run)
+        return future.result(10.0)
+
+    def snapshot(self, index: int = 0) -> EmulatorSnapshot:
+        return self.call(lambda: self.emulators[index].snapshot(self.clock()))
+
+    def local_port(self, index: int = 0) -> int:
+        return self.call(lambda: self._server.endpoints[index].local_port)
+
+    def endpoint(self, index: int = 0) -> VehicleEndpoint:
+        """The endpoint object; only touch it through `call`."""
+        return self._server.endpoints[index]
 
 
 def free_udp_port() -> int:

@@ -28,9 +28,12 @@ from drivers.pymavlink_link import PymavlinkLink
 from pacnav_onboard.core.messages import VelocityCommand
 from pacnav_onboard.config.settings import AutopilotSettings
 
-from sim_bridge.vehicle_emulator import EmulatorThread, EndpointConfig, VehicleEmulator
+from sim_bridge.emulator.udp import EndpointConfig
+from sim_bridge.emulator.vehicle import VehicleEmulator
 
-from tests.mavlink_support import FAST_INTERVALS_S, FAST_PARAMETERS, emulator_thread, free_udp_port, wait_until
+from tests.mavlink_support import (
+    FAST_INTERVALS_S, FAST_PARAMETERS, EmulatorThread, emulator_thread, free_udp_port, wait_until,
+)
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -23,7 +23,7 @@ from sim_bridge.scenario import load_scenario
 from sim_bridge.sitl import SitlPorts, choose_ports, load_vehicles, load_world, service_config, write_service_configs
 from sim_bridge.sensors import SensorClock
 from sim_bridge.sitl_swarm import Episode, EpisodeEnd, SwarmWorld, TelemetryWatch
-from sim_bridge.vehicle_emulator import VehicleEmulator
+from sim_bridge.emulator.vehicle import VehicleEmulator
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ROOT / "config" / "scenarios" / "small.toml"

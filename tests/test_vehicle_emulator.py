@@ -1,4 +1,4 @@
-"""The MAVLink vehicle emulator (sim_bridge/vehicle_emulator.py): the pure core on simulated time, then
+"""The MAVLink vehicle emulator (sim_bridge/emulator/): the pure core on simulated time, then
 its UDP endpoint on loopback."""
 
 import math
@@ -17,10 +17,11 @@ from drivers.autopilot import Flavour, Mode
 from drivers.mavlink_tables import (
     ARDUPILOT, LandedState, MavAutopilot, MavCmd, MavResult, MsgId, ParamType, ProtocolCapability, TypeMask,
 )
-from sim_bridge.vehicle_emulator import EmulatorThread, EndpointConfig, VehicleEmulator, sitl_endpoint
+from sim_bridge.emulator.udp import EndpointConfig, sitl_endpoint
+from sim_bridge.emulator.vehicle import VehicleEmulator
 from sim_bridge.vehicles import initial_state
 
-from tests.mavlink_support import free_udp_port
+from tests.mavlink_support import EmulatorThread, free_udp_port
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -87,7 +88,7 @@ def airborne(flavour: Flavour, height_m: float = 2.0) -> Client:
     assert client.ack(MavCmd.COMPONENT_ARM_DISARM, 1.0) == MavResult.ACCEPTED
     altitude = math.nan if flavour is Flavour.PX4 else height_m
     if flavour is Flavour.PX4:
-        client.emulator._params["MIS_TAKEOFF_ALT"][0] = height_m
+        client.emulator.parameters.set("MIS_TAKEOFF_ALT", height_m)
     assert client.ack(MavCmd.NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, altitude) == MavResult.ACCEPTED
     client.run(4.0)
     return client
@@ -247,10 +248,11 @@ def test_px4_offboard_needs_a_stream_and_falls_back_after_com_of_loss_t():
     client = airborne(Flavour.PX4)
     emulator = client.emulator
     assert client.set_mode(Mode.OFFBOARD) == MavResult.DENIED                       # no setpoints yet
+    client.setpoint((0.0, 1.0, 0.0), yaw=math.pi / 2)
+    client.run(1.02)
+    assert client.set_mode(Mode.OFFBOARD) == MavResult.DENIED                       # last one COM_OF_LOSS_T old
     client.run(0.6, each_tick=lambda: client.setpoint((0.0, 1.0, 0.0), yaw=math.pi / 2))
-    assert client.set_mode(Mode.OFFBOARD) == MavResult.DENIED                       # streamed < 1 s
-    client.run(0.6, each_tick=lambda: client.setpoint((0.0, 1.0, 0.0), yaw=math.pi / 2))
-    assert client.set_mode(Mode.OFFBOARD) == MavResult.ACCEPTED
+    assert client.set_mode(Mode.OFFBOARD) == MavResult.ACCEPTED                     # a recent setpoint is enough
     x0 = emulator.state.local_position_enu_m()[0]
     client.run(3.0, each_tick=lambda: client.setpoint((0.0, 1.0, 0.0), yaw=math.pi / 2))
     assert emulator.state.local_position_enu_m()[0] - x0 == pytest.approx(3.0, abs=0.35)   # east at 1 m/s
