@@ -80,7 +80,7 @@ async def fake_backend(flavour: Flavour, start_cut: bool):
             link, fake.clock.time, lambda: fake.vehicle_mode, lambda: fake.vehicle_position_enu_m,
             lambda: len(fake.setpoints),
             lambda: sum(1 for c in fake.commands if c.name == "DO_SET_MODE"),
-            lambda: [t for t, text in fake.events if text == "offboard lost"],
+            lambda: [t for t, text in fake.events if "offboard setpoints lost" in text],
             fake.set_mode_externally, fake.drop_link, fake.restore_link, garbage, counts_rejected=True)
 
 

@@ -55,7 +55,7 @@ _PX4_NOT_ARMABLE = frozenset({Mode.LAND, Mode.RTL})
 _PX4_OFFBOARD_LOSS_MODE = {3: Mode.RTL, 4: Mode.LAND, 5: Mode.HOLD}
 _PX4_OFFBOARD_LOSS_MOTORS_OFF = frozenset({6, 7})
 #: boot mode: PX4 without RC sits in Hold (Auto Loiter); ArduCopter boots in stabilize (0)
-_BOOT_MODE = {Flavour.PX4: Mode.HOLD, Flavour.ARDUPILOT: Mode.MANUAL}
+_BOOT_CUSTOM_MODE = {Flavour.PX4: FLAVOURS[Flavour.PX4].custom_mode_for(Mode.HOLD), Flavour.ARDUPILOT: 0}
 
 # Event texts the emulator's and the fake's users look for.
 TAKEOFF_COMPLETE = "take-off complete"
@@ -99,7 +99,7 @@ class Outcome:
 
 
 def boot(flavour: Flavour) -> RulesState:
-    return RulesState(flavour, FLAVOURS[flavour].custom_mode_for(_BOOT_MODE[flavour]))
+    return RulesState(flavour, _BOOT_CUSTOM_MODE[flavour])
 
 
 def offboard_loss_s(state: RulesState, params: Mapping[str, float]) -> float:

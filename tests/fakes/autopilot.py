@@ -3,11 +3,13 @@ backends, on an injected clock, for service tests.
 
 The link side is the real `AutopilotSession` (link supervision, mode ownership, the offboard rules,
 frames), so a service tested against the fake meets the behaviour it will meet over MAVLink. The vehicle
-side executes the session's commands and setpoints exactly as messages would carry them: velocity is
-followed at once (no lag), take-off climbs and landing descends at fixed rates, and the failsafes are
-the real ones (PX4: OFFBOARD refused without a 1 s setpoint stream, Hold after `offboard_loss_s`
-without setpoints; ArduPilot: a GUIDED velocity expires after `guided_timeout_s`). Time only moves when
-the clock does; the vehicle is advanced lazily, event by event, whenever the link is used.
+side executes the session's commands and setpoints exactly as messages would carry them, under the
+autopilot's own rules, the ones the MAVLink vehicle emulator follows (`sim_bridge.emulator.rules`:
+OFFBOARD/GUIDED acceptance, the setpoint-loss failsafes after `COM_OF_LOSS_T` / `GUID_TIMEOUT`,
+take-off, landing, disarm; `parameters` overrides the autopilot's parameters by name). Only the
+airframe differs: velocity is followed at once (no lag), take-off climbs and landing descends at the
+autopilot's rates. Time only moves when the clock does; the vehicle is advanced lazily, from one
+instant where a rule may fire to the next, whenever the link is used.
 
 Tests script it (`drop_link`, `restore_link`, `set_mode_externally`, `inject_malformed`,
 `inject_foreign`, `place`) and inspect it (`vehicle_mode`, `vehicle_position_enu_m`, `commands`,
@@ -17,7 +19,8 @@ Tests script it (`drop_link`, `restore_link`, `set_mode_externally`, `inject_mal
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Mapping
 
 import numpy as np
 
@@ -38,9 +41,17 @@ from drivers.mavlink_session import (
     PositionTargetLocalNed,
 )
 from drivers.mavlink_tables import FLAVOURS, LandedState, MavCmd, MavResult, MavState, MavType, ModeFlag
+from sim_bridge.emulator import rules
+from sim_bridge.emulator.parameters import Parameters
 
 _AUTOPILOT_COMPONENT = 1
-_STREAM_GAP_S = 0.5
+_HOME_AMSL_M = 488.0
+# The autopilots' defaults, but for auto-disarm: quicker after landing, never before take-off (the
+# service tests arm and wait on the ground).
+_FAKE_PARAMETERS: Mapping[Flavour, Mapping[str, float]] = {
+    Flavour.PX4: {"COM_DISARM_LAND": 0.5, "COM_DISARM_PRFLT": -1.0},
+    Flavour.ARDUPILOT: {"DISARM_DELAY": 0},
+}
 
 
 @dataclass(frozen=True)
@@ -53,156 +64,115 @@ class RecordedCommand:
     result: str
 
 
-@dataclass
 class _Vehicle:
-    """The in-memory autopilot and airframe (local ENU, SI units)."""
+    """The in-memory autopilot (the shared rules, `sim_bridge.emulator.rules`) and a kinematic airframe
+    (local ENU, SI units): velocity followed at once, take-off and landing at the autopilot's rates."""
 
-    flavour: Flavour
-    t_s: float
-    offboard_loss_s: float
-    guided_timeout_s: float
-    climb_m_s: float
-    land_m_s: float
-    disarm_after_touchdown_s: float
-    position_enu_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    yaw_rad: float = 0.0
-    armed: bool = False
-    custom_mode: int = 0
-    takeoff_up_m: float | None = None
-    takeoff_param_m: float = 2.5
-    velocity_sp_enu_m_s: np.ndarray | None = None
-    last_setpoint_s: float = -math.inf
-    stream_start_s: float = -math.inf
-    touchdown_s: float | None = None
-    events: list[tuple[float, str]] = field(default_factory=list)
-
-    def __post_init__(self) -> None:
-        self.table = FLAVOURS[self.flavour]
-        self.custom_mode = self.table.custom_mode_for(Mode.HOLD if self.flavour is Flavour.PX4 else Mode.MANUAL)
+    def __init__(self, flavour: Flavour, t_s: float, parameters: Mapping[str, float]) -> None:
+        self.flavour = flavour
+        self.table = FLAVOURS[flavour]
+        self.t_s = t_s
+        self.parameters = parameters
+        self.rules = rules.boot(flavour)
+        self.position_enu_m = np.zeros(3)
+        self.yaw_rad = 0.0
+        self.velocity_sp_enu_m_s: np.ndarray | None = None
+        self.events: list[tuple[float, str]] = []
 
     @property
     def mode(self) -> Mode:
-        return self.table.mode_of(self.custom_mode)
+        return self.rules.mode
 
     @property
-    def airborne(self) -> bool:
-        return self.position_enu_m[2] > 1e-6
+    def armed(self) -> bool:
+        return self.rules.armed
+
+    def _apply(self, outcome: rules.Outcome) -> MavResult | None:
+        before = self.rules
+        self.rules = outcome.state
+        for text in outcome.events:
+            self.events.append((self.t_s, text))
+            if text == rules.TAKEOFF_COMPLETE:
+                self.position_enu_m[2] = before.takeoff_up_m
+        return outcome.result
 
     def set_mode(self, mode: Mode, why: str) -> None:
-        self.events.append((self.t_s, f"mode {self.mode.value} -> {mode.value} ({why})"))
-        self.custom_mode = self.table.custom_mode_for(mode)
-        if mode is not Mode.TAKEOFF and (self.flavour is Flavour.PX4 or mode is not Mode.OFFBOARD):
-            self.takeoff_up_m = None
+        self._apply(rules.set_mode(self.rules, mode, why))
 
     # -- inputs --------------------------------------------------------------------------------------
 
     def command(self, cmd: CommandLong) -> MavResult:
         p = cmd.params
         if cmd.command == MavCmd.COMPONENT_ARM_DISARM:
-            if p[0] != 1.0:
-                if self.airborne:
-                    return MavResult.DENIED
-                self.armed = False
-                return MavResult.ACCEPTED
-            self.armed = True
-            self.events.append((self.t_s, "armed"))
-            return MavResult.ACCEPTED
-        if cmd.command == MavCmd.NAV_TAKEOFF:
-            if not self.armed or self.airborne:
-                return MavResult.DENIED
-            if self.flavour is Flavour.PX4:
-                self.set_mode(Mode.TAKEOFF, "NAV_TAKEOFF")
-                self.takeoff_up_m = self.takeoff_param_m
-            elif self.mode is Mode.OFFBOARD and p[6] > 0:
-                self.takeoff_up_m = p[6]
-            else:
-                return MavResult.FAILED
-            return MavResult.ACCEPTED
-        if cmd.command == MavCmd.DO_SET_MODE:
-            mode = self.table.mode_of(self.table.custom_mode_from_params(*p[:3]))
-            if (mode is Mode.OFFBOARD and self.table.offboard_needs_prestream and self.mode is not Mode.OFFBOARD
-                    and not (self.t_s - self.last_setpoint_s <= _STREAM_GAP_S
-                             and self.t_s - self.stream_start_s >= 1.0)):
-                return MavResult.DENIED
-            self.set_mode(mode, "commanded")
-            return MavResult.ACCEPTED
-        return MavResult.UNSUPPORTED
+            outcome = rules.arm(self.rules, self.t_s) if p[0] == 1.0 else rules.disarm(self.rules, p[1])
+        elif cmd.command == MavCmd.NAV_TAKEOFF:
+            outcome = rules.takeoff(self.rules, p, _HOME_AMSL_M, self.parameters)
+        elif cmd.command == MavCmd.DO_SET_MODE:
+            outcome = rules.request_mode(self.rules, self.table.custom_mode_from_params(*p[:3]), self.t_s,
+                                         self.parameters)
+        else:
+            return MavResult.UNSUPPORTED
+        return self._apply(outcome)
 
     def param_set(self, param: ParamSet) -> None:
-        self.takeoff_param_m = param.value
+        self.parameters.set(param.name, param.value)
 
     def setpoint(self, sp: PositionTargetLocalNed) -> None:
-        if self.t_s - self.last_setpoint_s > _STREAM_GAP_S:
-            self.stream_start_s = self.t_s
-        self.last_setpoint_s = self.t_s
+        self.rules = rules.setpoint(self.rules, self.t_s)
         self.velocity_sp_enu_m_s = ned_to_enu(sp.velocity_ned_m_s)
         self.yaw_rad = yaw_ned_to_enu(sp.yaw_ned_rad) if self.mode is Mode.OFFBOARD else self.yaw_rad
 
     # -- time ----------------------------------------------------------------------------------------
 
     def _velocity(self) -> np.ndarray:
-        if not self.armed:
+        state = self.rules
+        if not state.armed:
             return np.zeros(3)
-        if self.takeoff_up_m is not None:
-            return np.array([0.0, 0.0, self.climb_m_s])
-        mode = self.mode
-        if mode is Mode.LAND and self.airborne:
-            return np.array([0.0, 0.0, -self.land_m_s])
-        if mode is Mode.OFFBOARD and self.velocity_sp_enu_m_s is not None:
-            if self.flavour is Flavour.PX4 or self.airborne:
+        if state.takeoff_up_m is not None:
+            return np.array([0.0, 0.0, rules.climb_speed_m_s(self.flavour, self.parameters)])
+        if state.mode is Mode.LAND and self.position_enu_m[2] > 0.0:
+            return np.array([0.0, 0.0, -rules.land_speed_m_s(self.flavour, self.parameters)])
+        if state.mode is Mode.OFFBOARD and self.velocity_sp_enu_m_s is not None and not state.setpoint_expired:
+            if self.flavour is Flavour.PX4 or state.airborne:
                 return self.velocity_sp_enu_m_s.copy()
         return np.zeros(3)
 
-    def _next_event(self, velocity: np.ndarray) -> tuple[float, str] | None:
-        mode, candidates = self.mode, []
-        if self.armed and mode is Mode.OFFBOARD:
-            if self.flavour is Flavour.PX4:
-                candidates.append((self.last_setpoint_s + self.offboard_loss_s, "offboard lost"))
-            elif self.velocity_sp_enu_m_s is not None:
-                candidates.append((self.last_setpoint_s + self.guided_timeout_s, "guided expired"))
-        if self.takeoff_up_m is not None:
-            candidates.append((self.t_s + max(0.0, self.takeoff_up_m - self.position_enu_m[2]) / self.climb_m_s,
-                               "take-off complete"))
+    def _next_event_s(self, velocity: np.ndarray) -> float | None:
+        """When the next rule may fire (the rules' own deadlines, and the airframe reaching the take-off
+        height or the ground)."""
+        state, candidates = self.rules, []
+        for deadline_s in (rules.failsafe_deadline_s(state, self.parameters),
+                           rules.disarm_deadline_s(state, self.parameters)):
+            if deadline_s is not None:
+                candidates.append(deadline_s)
+        if state.takeoff_up_m is not None:
+            candidates.append(self.t_s + max(0.0, state.takeoff_up_m - self.position_enu_m[2]) / velocity[2])
         if velocity[2] < 0:
-            candidates.append((self.t_s + self.position_enu_m[2] / -velocity[2], "touchdown"))
-        if self.armed and self.touchdown_s is not None:
-            candidates.append((self.touchdown_s + self.disarm_after_touchdown_s, "disarm"))
+            candidates.append(self.t_s + self.position_enu_m[2] / -velocity[2])
         return min(candidates) if candidates else None
 
+    def _supervise(self) -> None:
+        self._apply(rules.supervise(self.rules, self.t_s, float(self.position_enu_m[2]), float(self._velocity()[2]),
+                                    self.parameters))
+
     def advance(self, t_s: float) -> None:
-        """Integrate to `t_s`, stopping at each event (failsafe, take-off done, touchdown) on the way."""
+        """Integrate to `t_s`, stopping where a rule may fire (failsafe, take-off done, touchdown,
+        auto-disarm) and applying the rules there."""
+        self._supervise()
         while self.t_s < t_s:
             velocity = self._velocity()
-            event = self._next_event(velocity)
-            until_s = t_s if event is None else min(t_s, max(event[0], self.t_s))
+            event_s = self._next_event_s(velocity)
+            until_s = t_s if event_s is None else min(t_s, max(event_s, self.t_s))
             self.position_enu_m = self.position_enu_m + velocity * (until_s - self.t_s)
             self.position_enu_m[2] = max(0.0, self.position_enu_m[2])
             self.t_s = until_s
-            if event is not None and event[0] <= t_s:
-                self._apply(event[1])
-
-    def _apply(self, event: str) -> None:
-        self.events.append((self.t_s, event))
-        if event == "offboard lost":
-            self.set_mode(Mode.HOLD, "offboard setpoints lost")
-        elif event == "guided expired":
-            self.velocity_sp_enu_m_s = None
-        elif event == "take-off complete":
-            self.position_enu_m[2] = self.takeoff_up_m
-            self.takeoff_up_m = None
-            if self.flavour is Flavour.PX4:
-                self.custom_mode = self.table.custom_mode_for(Mode.HOLD)
-        elif event == "touchdown":
-            self.position_enu_m[2] = 0.0
-            self.touchdown_s = self.t_s
-        elif event == "disarm":
-            self.armed, self.touchdown_s = False, None
+            self._supervise()
 
     # -- outputs -------------------------------------------------------------------------------------
 
     def heartbeat(self) -> Heartbeat:
         base = ModeFlag.CUSTOM_MODE_ENABLED | (ModeFlag.SAFETY_ARMED if self.armed else 0)
-        return Heartbeat(MavType.QUADROTOR, self.table.autopilot, int(base), self.custom_mode,
+        return Heartbeat(MavType.QUADROTOR, self.table.autopilot, int(base), self.rules.custom_mode,
                          MavState.ACTIVE if self.armed else MavState.STANDBY)
 
     def local_position(self) -> LocalPositionNed:
@@ -210,11 +180,7 @@ class _Vehicle:
         return LocalPositionNed(tuple(enu_to_ned(self.position_enu_m)), tuple(enu_to_ned(velocity)))
 
     def landed_state(self) -> LandedState:
-        if self.takeoff_up_m is not None and self.armed:
-            return LandedState.TAKEOFF
-        if not self.airborne:
-            return LandedState.ON_GROUND
-        return LandedState.LANDING if self.mode is Mode.LAND else LandedState.IN_AIR
+        return rules.landed_state(self.rules)
 
 
 class FakeAutopilot:
@@ -222,15 +188,13 @@ class FakeAutopilot:
     `FakeClock` in service tests); nothing happens between calls except the clock moving."""
 
     def __init__(self, settings: AutopilotSettings = AutopilotSettings(), *, flavour: Flavour = Flavour.PX4,
-                 system_id: int = 1, clock: Clock | None = None, offboard_loss_s: float = 1.0,
-                 guided_timeout_s: float = 3.0, climb_m_s: float = 1.0, land_m_s: float = 0.7,
-                 disarm_after_touchdown_s: float = 0.5) -> None:
+                 system_id: int = 1, clock: Clock | None = None, parameters: Mapping[str, float] | None = None) -> None:
         self.settings = settings
         self.clock = clock or SystemClock()
         self.system_id = system_id
         self._session = AutopilotSession(settings, poll_gap_s=math.inf)   # it reads everything at once
-        self._vehicle = _Vehicle(flavour, self.clock.time(), offboard_loss_s, guided_timeout_s, climb_m_s, land_m_s,
-                                 disarm_after_touchdown_s)
+        self._vehicle = _Vehicle(flavour, self.clock.time(),
+                                 Parameters(flavour, system_id, {**_FAKE_PARAMETERS[flavour], **(parameters or {})}))
         self._link_dropped = False
         self.commands: list[RecordedCommand] = []
         self.setpoints: list[tuple[float, VelocityCommand]] = []
