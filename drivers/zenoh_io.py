@@ -39,19 +39,18 @@ def session_config(settings: ZenohSettings) -> zenoh.Config:
     return config
 
 
-class ZenohIO:
-    """One drone's Zenoh endpoints: SensorSource, TelemetrySink, SensorPublisher and TelemetrySource.
+class ZenohSession:
+    """One process's Zenoh session (the module docstring says how it is configured) and the
+    publishers it declares on first use of a key. A context manager that owns the session; `put` may
+    be called from several threads; subscriber callbacks run on Zenoh's own threads."""
 
-    Use as a context manager; it owns the session. Zenoh calls subscriber callbacks on its own threads.
-    """
-
-    def __init__(self, settings: ZenohSettings, uav: str) -> None:
-        self.settings, self.uav = settings, uav
+    def __init__(self, settings: ZenohSettings) -> None:
+        self.settings = settings
         self._session: zenoh.Session | None = None
-        self._publishers: dict[Channel, zenoh.Publisher] = {}
-        self._lock = threading.Lock()  # producers may publish from several threads
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._lock = threading.Lock()
 
-    def __enter__(self) -> ZenohIO:
+    def __enter__(self) -> ZenohSession:
         zenoh.try_init_log_from_env()  # Zenoh's own logs only when RUST_LOG asks for them
         self._session = zenoh.open(session_config(self.settings))
         return self
@@ -61,46 +60,66 @@ class ZenohIO:
             for publisher in self._publishers.values():
                 publisher.undeclare()
             self._publishers.clear()
-        if self._session is not None:
-            self._session.close()
-            self._session = None
+            session, self._session = self._session, None
+        if session is not None:
+            session.close()
+
+    @property
+    def is_open(self) -> bool:
+        return self._session is not None
 
     @property
     def session(self) -> zenoh.Session:
         if self._session is None:
-            raise RuntimeError("ZenohIO used outside its context")
+            raise RuntimeError(f"{type(self).__name__} used outside its context")
         return self._session
 
-    def key(self, channel: Channel) -> str:
-        return key_expr(self.settings, self.uav, channel)
+    def put(self, key: str, payload: bytes) -> None:
+        with self._lock:
+            publisher = self._publishers.get(key)
+            if publisher is None:
+                publisher = self.session.declare_publisher(key, express=True)
+                self._publishers[key] = publisher
+        publisher.put(payload)
 
     @contextlib.contextmanager
-    def _subscription(self, channel: Channel, on_payload: Callable[[bytes], None]) -> Iterator[None]:
-        subscriber = self.session.declare_subscriber(
-            self.key(channel), lambda sample: on_payload(sample.payload.to_bytes()))
+    def subscription(self, key: str, on_payload: Callable[[bytes], None]) -> Iterator[None]:
+        """Deliver every payload published on `key` (a key expression) while inside."""
+        subscriber = self.session.declare_subscriber(key, lambda sample: on_payload(sample.payload.to_bytes()))
         try:
             yield
         finally:
             if self._session is not None:
                 subscriber.undeclare()
 
+
+class ZenohIO(ZenohSession):
+    """One drone's Zenoh endpoints: SensorSource, TelemetrySink, SensorPublisher and TelemetrySource,
+    on its own session."""
+
+    def __init__(self, settings: ZenohSettings, uav: str) -> None:
+        super().__init__(settings)
+        self.uav = uav
+
+    def __enter__(self) -> ZenohIO:
+        super().__enter__()
+        return self
+
+    def key(self, channel: Channel) -> str:
+        return key_expr(self.settings, self.uav, channel)
+
     @contextlib.contextmanager
     def subscribe(self, handler: SensorHandler) -> Iterator[None]:
         with contextlib.ExitStack() as stack:
             for channel in INPUTS:
-                stack.enter_context(self._subscription(channel, lambda p, c=channel: dispatch(c, p, handler)))
+                stack.enter_context(self.subscription(self.key(channel), lambda p, c=channel: dispatch(c, p, handler)))
             yield
 
     def subscribe_telemetry(self, callback: Callable[[Telemetry | Reject], None]) -> ContextManager[None]:
-        return self._subscription(Channel.TELEMETRY, lambda p: callback(payloads.decode_telemetry(p)))
+        return self.subscription(self.key(Channel.TELEMETRY), lambda p: callback(payloads.decode_telemetry(p)))
 
     def _put(self, channel: Channel, payload: bytes) -> None:
-        with self._lock:
-            publisher = self._publishers.get(channel)
-            if publisher is None:
-                publisher = self.session.declare_publisher(self.key(channel), express=True)
-                self._publishers[channel] = publisher
-        publisher.put(payload)
+        self.put(self.key(channel), payload)
 
     def publish(self, telemetry: Telemetry) -> None:
         self._put(Channel.TELEMETRY, payloads.encode_telemetry(telemetry))

@@ -29,12 +29,12 @@ from pacnav_onboard.core.messages import DetectionFrame, OwnState, Scan
 from pacnav_onboard.core.pipeline import Pipeline
 from pacnav_onboard.config.settings import OnboardConfig
 
-from . import sensors
 from pacnav_onboard.core.planning.baselines import make_navigator
 from .metrics import RunOutcome, RunSummary, analyse_run, first_arrival, summarize
 from .scenario import Scenario
-from .vehicles import FleetState, VehicleParams, step_fleet
+from .vehicles import FleetState, VehicleParams
 from .world import World, make_world
+from .world_step import WorldStep
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,24 +105,23 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
     trajectory = np.empty((ticks + 1, n, 2))
     trajectory[0] = fleet.positions_world_m[:, :2]
     switches = [0] * n
-    detection_clock = sensors.SensorClock(scenario.sensors.detections.rate_hz)
-    lidar_clock = sensors.SensorClock(scenario.sensors.lidar.rate_hz)
+    world_step = WorldStep(scenario, world, params, detect_rng=detect_rng, lidar_rng=lidar_rng,
+                           odometry_rng=odometry_rng)
     no_frames: list[DetectionFrame] = []
     no_detections = [no_frames] * n
     frames: list[list[DetectionFrame]] = no_detections
     scans: list[Scan | None] = [None] * n
     goal, radius = world.goal_m, scenario.arrival_radius_m
-    forest, detection_spec, lidar_spec = world.forest, scenario.sensors.detections, scenario.sensors.lidar
-    body_radius = scenario.swarm.body_radius_m
 
     last = ticks
     for k, t in enumerate(times[:-1].tolist()):
-        positions, yaws = fleet.positions_world_m, fleet.yaws_rad
-        if detection_clock.due(t):
-            frames = [[f] for f in sensors.detect(forest, positions, yaws, detection_spec, t, detect_rng)]
-        if lidar_clock.due(t):
+        yaws = fleet.yaws_rad
+        sensed = world_step.sense(fleet, t, t)
+        if sensed.frames is not None:
+            frames = [[f] for f in sensed.frames]
+        if sensed.scans is not None:
             # The pipeline keeps using a scan until a newer one arrives, as the service hands it over.
-            scans = sensors.scan(forest, positions, yaws, body_radius, lidar_spec, t, lidar_rng)
+            scans = sensed.scans
         commands, yaw_commands = [], []   # the pipelines' commands, made one (N, 3) array by step_fleet
         states = zip(fleet.local_positions_enu_m(), fleet.velocities_world_m_s, yaws.tolist())
         for i, (pipeline, (local, velocity, yaw), own_frames, scan) in enumerate(
@@ -132,7 +131,7 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
             yaw_commands.append(out.command.yaw_rad)
             switches[i] += out.diagnostics.target_switched
         frames = no_detections
-        fleet = step_fleet(fleet, commands, yaw_commands, dt, params, odometry_rng)
+        fleet = world_step.advance(fleet, commands, yaw_commands, dt)
         trajectory[k + 1] = fleet.positions_world_m[:, :2]
         if first_arrival(trajectory[k + 1:k + 2], goal, radius) == 0:
             last = k + 1

@@ -4,12 +4,13 @@ report on the truth to each drone's service over Zenoh.
 
 Per world tick (real time, `rate_hz`, 50 Hz by default) `SwarmWorld.step`:
   1. asks every `VehicleEmulator` for its flight controller's velocity and heading (`control`),
-  2. advances the whole fleet with `vehicles.step_fleet` (the in-process simulator's dynamics, the
+  2. advances the whole fleet with `world_step.WorldStep` (the in-process simulator's dynamics, the
      scenario's [dynamics]), in sub-steps of at most `max_substep_s` when the loop was late,
   3. hands every emulator its stepped vehicle back (`set_state`: the ground stops it),
   4. records the horizontal positions (the trajectory the metrics and the plot are computed from),
-  5. fires the detection and LiDAR sensors that are due (scenario rates, on the world clock) on the
-     true positions, stamped with the UNIX capture time the services judge staleness by,
+  5. fires the detection and LiDAR sensors that are due (`WorldStep.sense`, as the in-process
+     simulator does) on the true positions, stamped with the UNIX capture time the services judge
+     staleness by,
   6. updates the `Episode` (take-off latch, the clock, arrival, timeout).
 The caller then sends each emulator's due telemetry and publishes the sensor outputs. Everything runs
 on one event loop, so MAVLink messages are handled between ticks, never during one.
@@ -23,8 +24,8 @@ detections and scans on `<prefix>/<uav>/detections|scan`, and watches every serv
 
 from __future__ import annotations
 
+import contextlib
 import math
-import threading
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -33,15 +34,14 @@ import numpy as np
 from drivers import payloads
 from drivers.payloads import Reject, Telemetry
 from drivers.sensor_source import Channel
-from drivers.zenoh_io import key_expr, session_config
-from pacnav_onboard.core.messages import DetectionFrame, Scan
+from drivers.zenoh_io import ZenohSession, key_expr
 from pacnav_onboard.config.settings import ZenohSettings
 
-from . import sensors
-from .scenario import Scenario
 from .emulator.vehicle import VehicleEmulator
-from .vehicles import FleetState, VehicleParams, step_fleet
+from .scenario import Scenario
+from .vehicles import FleetState, VehicleParams
 from .world import World
+from .world_step import SensorOutput, WorldStep
 
 #: a drone counts as airborne once armed and within this of its take-off height (the service's tolerance)
 AIRBORNE_TOLERANCE_M = 0.3
@@ -108,14 +108,6 @@ class Episode:
         return self.end
 
 
-@dataclass(frozen=True, eq=False)
-class SensorOutput:
-    """What the sensors produced this tick: one frame / scan per drone, or None when not due."""
-
-    frames: list[DetectionFrame] | None = None
-    scans: list[Scan] | None = None
-
-
 class SwarmWorld:
     """The vehicles' truth, stepped lock-step with their emulated autopilots; sans-I/O."""
 
@@ -126,10 +118,9 @@ class SwarmWorld:
         self.scenario, self.world, self.params, self.episode = scenario, world, params, episode
         self.emulators = list(emulators)
         self.start_s = start_s
-        self._rngs = detect_rng, lidar_rng, odometry_rng
+        self._world_step = WorldStep(scenario, world, params, detect_rng=detect_rng, lidar_rng=lidar_rng,
+                                     odometry_rng=odometry_rng)
         self.max_substep_s, self.max_step_s = max_substep_s, max_step_s
-        self._detection_clock = sensors.SensorClock(scenario.sensors.detections.rate_hz)
-        self._lidar_clock = sensors.SensorClock(scenario.sensors.lidar.rate_hz)
         self.times_s: list[float] = []
         self.positions_xy_m: list[np.ndarray] = []
         self.recording = True
@@ -144,13 +135,13 @@ class SwarmWorld:
     def count(self) -> int:
         return len(self.emulators)
 
-    def _positions(self) -> np.ndarray:
-        return np.array([e.state.position_world_m for e in self.emulators], dtype=float)
+    def _fleet(self) -> FleetState:
+        return FleetState.of([e.state for e in self.emulators])
 
     def _record(self, t_s: float) -> None:
         if self.recording:
             self.times_s.append(t_s)
-            self.positions_xy_m.append(self._positions()[:, :2])
+            self.positions_xy_m.append(self._fleet().positions_world_m[:, :2])
 
     def step(self, now_s: float, dt_s: float, stamp_s: float) -> SensorOutput:
         """Advance the world to `now_s` (the emulators' clock) by `dt_s`; `stamp_s` is the UNIX time the
@@ -169,28 +160,17 @@ class SwarmWorld:
         substeps = max(1, math.ceil(dt_s / self.max_substep_s - 1e-9))
         if substeps > 1:
             self.late_ticks += 1
-        fleet = FleetState.of([e.state for e in self.emulators])
-        for _ in range(substeps):
-            fleet = step_fleet(fleet, commands, yaws, dt_s / substeps, self.params, self._rngs[2])
+        fleet = self._world_step.advance(self._fleet(), commands, yaws, dt_s, substeps)
         for i, emulator in enumerate(self.emulators):
             emulator.set_state(fleet.vehicle(i))
 
         t_s = now_s - self.start_s
         self._record(t_s)
-        positions = self._positions()
-        truth_yaws = np.array([e.state.yaw_rad for e in self.emulators])
-        out = SensorOutput()
-        spec = self.scenario.sensors
-        if self._detection_clock.due(t_s):
-            out = SensorOutput(frames=sensors.detect(self.world.forest, positions, truth_yaws, spec.detections,
-                                                     stamp_s, self._rngs[0]))
-        if self._lidar_clock.due(t_s):
-            out = SensorOutput(out.frames, sensors.scan(self.world.forest, positions, truth_yaws,
-                                                        self.scenario.swarm.body_radius_m, spec.lidar, stamp_s,
-                                                        self._rngs[1]))
+        truth = self._fleet()   # as the emulators keep it: the ground has stopped what sank below it
+        out = self._world_step.sense(truth, t_s, stamp_s)
         if not self.episode.ended:
             heights = np.array([e.state.local_position_enu_m()[2] for e in self.emulators])
-            if self.episode.update(t_s, positions[:, :2], heights, [e.armed for e in self.emulators]):
+            if self.episode.update(t_s, truth.positions_world_m[:, :2], heights, [e.armed for e in self.emulators]):
                 self.recording = False
         return out
 
@@ -245,66 +225,45 @@ class TelemetryWatch:
             self._target[uav] = target
 
 
-class ZenohHub:
+class ZenohHub(ZenohSession):
     """The simulator's Zenoh session: peer mode, listening on `listen` (loopback), no multicast.
-    `publish(i, output)` puts drone i's sensor outputs on its keys; telemetry of every drone is decoded
+    `publish(output)` puts every drone's sensor outputs on its keys; telemetry of every drone is decoded
     and handed to `on_telemetry` on Zenoh's threads (wrap it to cross into a loop)."""
 
     def __init__(self, listen: str, uavs: Sequence[str], key_prefix: str = "pacnav",
                  on_telemetry: Callable[[Telemetry | Reject], None] | None = None) -> None:
-        self.settings = ZenohSettings(mode="peer", listen=(listen,), connect=(), key_prefix=key_prefix)
+        super().__init__(ZenohSettings(mode="peer", listen=(listen,), connect=(), key_prefix=key_prefix))
         self.uavs = list(uavs)
         self._on_telemetry = on_telemetry
-        self._session = None
-        self._publishers: list[tuple] = []
-        self._subscriber = None
-        self._lock = threading.Lock()
+        self._subscriptions = contextlib.ExitStack()
 
     def __enter__(self) -> ZenohHub:
-        import zenoh
-
-        zenoh.try_init_log_from_env()
-        self._session = zenoh.open(session_config(self.settings))
+        super().__enter__()
         try:
-            self._publishers = [
-                (self._session.declare_publisher(key_expr(self.settings, uav, Channel.DETECTIONS), express=True),
-                 self._session.declare_publisher(key_expr(self.settings, uav, Channel.SCAN), express=True))
-                for uav in self.uavs]
             if self._on_telemetry is not None:
                 callback = self._on_telemetry
-                self._subscriber = self._session.declare_subscriber(
+                self._subscriptions.enter_context(self.subscription(
                     f"{self.settings.key_prefix}/*/{Channel.TELEMETRY.value}",
-                    lambda sample: callback(payloads.decode_telemetry(sample.payload.to_bytes())))
+                    lambda payload: callback(payloads.decode_telemetry(payload))))
         except BaseException:
-            self.__exit__(None, None, None)
+            super().__exit__(None, None, None)
             raise
         return self
 
     def __exit__(self, *exc) -> None:
-        with self._lock:
-            if self._subscriber is not None:
-                self._subscriber.undeclare()
-                self._subscriber = None
-            for pair in self._publishers:
-                for publisher in pair:
-                    publisher.undeclare()
-            self._publishers = []
-            if self._session is not None:
-                self._session.close()
-                self._session = None
+        self._subscriptions.close()
+        super().__exit__(*exc)
 
     def publish(self, output: SensorOutput) -> tuple[int, int]:
         """Publish one tick's sensor outputs; returns (frames, scans) published."""
         frames = scans = 0
-        with self._lock:
-            if self._session is None:
-                return 0, 0
-            for i, (detections, scan) in enumerate(self._publishers):
-                if output.frames is not None:
-                    detections.put(payloads.encode_detections(output.frames[i]))
-                    frames += 1
-                if output.scans is not None:
-                    scan.put(payloads.encode_scan(output.scans[i]))
-                    scans += 1
+        if not self.is_open:
+            return 0, 0
+        for i, uav in enumerate(self.uavs):
+            if output.frames is not None:
+                self.put(key_expr(self.settings, uav, Channel.DETECTIONS), payloads.encode_detections(output.frames[i]))
+                frames += 1
+            if output.scans is not None:
+                self.put(key_expr(self.settings, uav, Channel.SCAN), payloads.encode_scan(output.scans[i]))
+                scans += 1
         return frames, scans
-
