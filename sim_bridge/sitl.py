@@ -1,6 +1,9 @@
 """`pacnav-sim sitl`: the full stack in real time. The simulated world with one emulated autopilot per
-drone (`sim_bridge.vehicle_emulator`, PX4 by default) and the drones' sensors on Zenoh; with `--spawn`,
-one unmodified `pacnav-onboard` process per drone flies its vehicle.
+drone (`sim_bridge.emulator`, PX4 by default) and the drones' sensors on Zenoh; with `--spawn`, one
+unmodified `pacnav-onboard` process per drone flies its vehicle. This module is the episode: it starts
+the world loop and the services, supervises them and writes the outcome; `sitl_config` lays out the
+world, the ports and the service configs, `sitl_services` starts and stops the service processes,
+`sitl_swarm` is the world loop itself.
 
     pacnav-sim sitl --scenario FILE [--spawn] [--out DIR]
 
@@ -41,10 +44,7 @@ import dataclasses
 import json
 import math
 import os
-import random
-import shutil
 import signal
-import socket
 import sys
 import time
 from dataclasses import dataclass
@@ -58,265 +58,14 @@ from pacnav_onboard.config.settings import OnboardConfig
 
 from .emulator.udp import EmulatorServer, EndpointConfig, sitl_endpoint
 from .emulator.vehicle import VehicleEmulator
+from .sitl_config import (
+    ZENOH_PORT, SitlPorts, SitlVehicle, choose_ports, load_world, uav_name, vehicles_of, write_service_configs,
+)
+from .sitl_services import ServiceProcess, kill_all_now, spawn_service, stop_services
 
-ZENOH_PORT = 7447
 STARTUP_TIMEOUT_S = 90.0     # world start → every drone airborne (process start, link, arm, take-off)
 STOP_TIMEOUT_S = 10.0        # SIGTERM → exit, before SIGKILL (the service itself needs < 2 s)
 PROGRESS_EVERY_S = 10.0      # a progress line per this much episode time
-
-
-@dataclass(frozen=True)
-class SitlVehicle:
-    instance: int
-    system_id: int
-    start_world_m: tuple[float, float, float]
-    yaw_rad: float
-
-
-def run_rngs(seed: int) -> list[np.random.Generator]:
-    """The run's independent random streams (world, detections, LiDAR, odometry), drawn from the seed
-    exactly as `runner.run_episode` draws them, so a seed gives the SITL the same forest, start points
-    and informed drones as `pacnav-sim run`."""
-    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4)]
-
-
-def load_world(scenario_path: str | Path, seed: int | None = None):
-    """(scenario, world, [detection, lidar, odometry] generators) for `seed` (default: the scenario's;
-    the returned scenario carries the seed used)."""
-    from .scenario import load_scenario
-    from .world import make_world
-
-    scenario = load_scenario(scenario_path)
-    if seed is not None:
-        scenario = dataclasses.replace(scenario, seed=seed)
-    world_rng, *sensor_rngs = run_rngs(scenario.seed)
-    return scenario, make_world(scenario, world_rng), sensor_rngs
-
-
-def vehicles_of(world) -> list[SitlVehicle]:
-    return [SitlVehicle(k, k + 1, (float(x), float(y), 0.0), world.start_yaw_rad)
-            for k, (x, y) in enumerate(world.start_positions_m)]
-
-
-def load_vehicles(scenario_path: str | Path) -> list[SitlVehicle]:
-    """The drones of a scenario, on the ground at their start points, facing as the scenario says.
-    The one place that reads the world, so the SITL lays vehicles out as the in-process simulator does."""
-    return vehicles_of(load_world(scenario_path)[1])
-
-
-def uav_name(instance: int) -> str:
-    return f"uav{instance + 1}"
-
-
-# ---------------------------------------------------------------------------------------------------
-# ports
-
-
-@dataclass(frozen=True)
-class SitlPorts:
-    """Vehicle k binds `bind_base + k` and sends to `target_base + k`, where its service listens; the
-    simulator's Zenoh session listens on `zenoh_port`."""
-
-    count: int
-    target_base: int = 14540
-    bind_base: int = 14580
-    zenoh_port: int = ZENOH_PORT
-    host: str = "127.0.0.1"
-
-    def service_connection(self, k: int) -> str:
-        return f"udpin:{self.host}:{self.target_base + k}"
-
-    @property
-    def zenoh_endpoint(self) -> str:
-        return f"tcp/{self.host}:{self.zenoh_port}"
-
-    def overlaps(self) -> bool:
-        ranges = [range(self.target_base, self.target_base + self.count),
-                  range(self.bind_base, self.bind_base + self.count)]
-        return bool(set(ranges[0]) & set(ranges[1]))
-
-
-def _free(port: int, kind: int, host: str = "127.0.0.1") -> bool:
-    with socket.socket(socket.AF_INET, kind) as sock:
-        if kind == socket.SOCK_STREAM:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)   # TIME_WAIT is no obstacle
-        try:
-            sock.bind((host, port))
-        except OSError:
-            return False
-    return True
-
-
-def _udp_block_free(base: int, count: int, host: str) -> bool:
-    return 0 < base and base + count <= 65536 and all(_free(base + k, socket.SOCK_DGRAM, host) for k in range(count))
-
-
-def choose_ports(wanted: SitlPorts, *, spawn: bool, rng: random.Random | None = None) -> SitlPorts:
-    """The ports to use. With `spawn` (this process starts the services, so nobody else needs the
-    convention) the MAVLink ports move to a free block below the ephemeral range when any of `wanted`
-    is taken; without it the vehicles bind `wanted` (an error if taken) and the service ports belong to
-    whoever runs the services. The Zenoh port moves when taken in both cases (the generated configs and
-    sitl_endpoints.json say where it is)."""
-    rng = rng or random.Random()
-    ports = wanted
-    n, host = wanted.count, wanted.host
-    if spawn and not (_udp_block_free(ports.target_base, n, host) and _udp_block_free(ports.bind_base, n, host)):
-        for _ in range(200):
-            base = rng.randrange(20000, 30000 - 2 * n)
-            if _udp_block_free(base, 2 * n, host):
-                ports = dataclasses.replace(ports, target_base=base, bind_base=base + n)
-                break
-        else:
-            raise OSError("no free block of UDP ports for the vehicles")
-    if not _free(ports.zenoh_port, socket.SOCK_STREAM, host):
-        for _ in range(200):
-            port = rng.randrange(30000, 32000)
-            if _free(port, socket.SOCK_STREAM, host):
-                ports = dataclasses.replace(ports, zenoh_port=port)
-                break
-        else:
-            raise OSError("no free TCP port for the Zenoh session")
-    return ports
-
-
-# ---------------------------------------------------------------------------------------------------
-# service configs
-
-
-def service_config(scenario, world, instance: int, ports: SitlPorts, *, base: OnboardConfig | None = None,
-                   flavour: Flavour = Flavour.PX4) -> OnboardConfig:
-    """Drone `instance`'s onboard config: `base` (default: the built-in defaults) with the scenario's
-    [planner] overrides and, only if informed, the goal in its own local frame (`runner.drone_config`,
-    as `pacnav-sim run` flies it), connected to its emulated autopilot and to the simulator's Zenoh
-    session, taking off by itself to the planner's altitude."""
-    from .runner import drone_config
-
-    config = drone_config(base or OnboardConfig(), scenario, world, instance)
-    return dataclasses.replace(
-        config,
-        autopilot=dataclasses.replace(config.autopilot, connection=ports.service_connection(instance),
-                                      flavour=flavour.value, system_id=instance + 1,
-                                      takeoff_altitude_m=config.planner.altitude_m),
-        zenoh=dataclasses.replace(config.zenoh, mode="peer", listen=(), connect=(ports.zenoh_endpoint,)),
-        service=dataclasses.replace(config.service, uav=uav_name(instance), auto_takeoff=True))
-
-
-def write_service_configs(scenario, world, ports: SitlPorts, out: Path, *, base: OnboardConfig | None = None,
-                          flavour: Flavour = Flavour.PX4) -> list[Path]:
-    """DIR/uav<k+1>.toml for every drone; `pacnav-onboard check-config` accepts each."""
-    from pacnav_onboard.config.settings import DEFAULT_HEADER
-    from pacnav_onboard.config.schema import render_toml
-
-    paths = []
-    for k in range(scenario.swarm.count):
-        config = service_config(scenario, world, k, ports, base=base, flavour=flavour)
-        role = (f"informed: goal {list(config.mission.goal_enu_m)} m in its own local frame"
-                if config.mission.goal_enu_m is not None else "uninformed")
-        header = (f"Generated by pacnav-sim sitl for {uav_name(k)} (MAVLink system {k + 1}) of scenario "
-                  f"{scenario.name!r}, seed {scenario.seed}; {role}.\n" + DEFAULT_HEADER)
-        path = out / f"{uav_name(k)}.toml"
-        path.write_text(render_toml(config, header))
-        paths.append(path)
-    return paths
-
-
-# ---------------------------------------------------------------------------------------------------
-# service processes
-
-#: Runs in the child before it becomes pacnav-onboard: ask the kernel for SIGTERM when this simulator
-#: dies (even by SIGKILL), so no service outlives it; then exec (same PID, same process).
-_SHIM = """
-import ctypes, os, signal, sys
-try:
-    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
-except (OSError, AttributeError):
-    pass
-if os.getppid() != int(sys.argv[1]):
-    sys.exit(70)   # the simulator died before the request took effect
-os.execv(sys.argv[2], sys.argv[2:])
-"""
-
-
-def service_command(config_path: Path) -> list[str]:
-    """The command line of one service: the installed console script next to this interpreter."""
-    script = Path(sys.executable).with_name("pacnav-onboard")
-    if not script.exists():
-        found = shutil.which("pacnav-onboard")
-        script = Path(found) if found else None
-    if script is None:
-        return [sys.executable, "-m", "pacnav_onboard.service.cli", "--config", str(config_path)]
-    return [str(script), "--config", str(config_path)]
-
-
-@dataclass
-class ServiceProcess:
-    uav: str
-    config: Path
-    log: Path
-    process: asyncio.subprocess.Process
-    started_s: float
-    exit_code: int | None = None
-    exited_early: bool = False
-    terminated: bool = False
-    killed: bool = False
-    exit_after_sigterm_s: float | None = None
-
-    @property
-    def pid(self) -> int:
-        return self.process.pid
-
-    def as_json(self) -> dict:
-        return {"uav": self.uav, "pid": self.pid, "config": str(self.config), "log": str(self.log),
-                "exit_code": self.exit_code, "exited_early": self.exited_early, "killed": self.killed,
-                "exit_after_sigterm_s": self.exit_after_sigterm_s}
-
-
-async def spawn_service(uav: str, config: Path, log_path: Path) -> ServiceProcess:
-    env = {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1"}
-    command = service_command(config)
-    with open(log_path, "wb") as log_file:
-        process = await asyncio.create_subprocess_exec(
-            sys.executable, "-c", _SHIM, str(os.getpid()), *command, stdin=asyncio.subprocess.DEVNULL,
-            stdout=log_file, stderr=asyncio.subprocess.STDOUT, env=env,
-            start_new_session=True)   # a terminal's Ctrl-C reaches the simulator, which stops them in order
-    return ServiceProcess(uav, config, log_path, process, time.monotonic())
-
-
-async def stop_services(services: list[ServiceProcess], timeout_s: float) -> None:
-    """SIGTERM every running service, wait for all of them, SIGKILL the ones still there after
-    `timeout_s`; records exit codes."""
-    started = time.monotonic()
-    for s in services:
-        if s.process.returncode is None:
-            s.terminated = True
-            with contextlib.suppress(ProcessLookupError):
-                s.process.send_signal(signal.SIGTERM)
-
-    async def wait(s: ServiceProcess) -> None:
-        try:
-            await asyncio.wait_for(s.process.wait(), timeout=max(0.1, started + timeout_s - time.monotonic()))
-            if s.terminated:
-                s.exit_after_sigterm_s = round(time.monotonic() - started, 3)
-        except TimeoutError:
-            s.killed = True
-            with contextlib.suppress(ProcessLookupError):
-                s.process.kill()
-            await s.process.wait()
-        s.exit_code = s.process.returncode
-
-    await asyncio.gather(*(wait(s) for s in services))
-
-
-def _kill_all_now(services: list[ServiceProcess]) -> None:
-    """Last resort when the loop is going away: nothing may outlive the simulator."""
-    for s in services:
-        if s.process.returncode is None:
-            with contextlib.suppress(ProcessLookupError):
-                s.process.kill()
-
-
-# ---------------------------------------------------------------------------------------------------
-# the run
 
 
 @dataclass
@@ -446,14 +195,14 @@ async def _main(run: _Run) -> int:
                     if services:
                         await stop_services(services, run.stop_timeout_s)
                 finally:
-                    _kill_all_now(services)
+                    kill_all_now(services)
                     ticker.cancel()
                     with contextlib.suppress(asyncio.CancelledError):
                         await ticker
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
-        _kill_all_now(services)
+        kill_all_now(services)
     return _report(run, sim, watch, services)
 
 

@@ -228,7 +228,8 @@ def test_ardupilot_auto_disarm_land_detector_in_land_disarm_delay_otherwise():
     assert rules.disarm_deadline_s(ardupilot(9, armed=True, touchdown_s=5.0), p) == 5.0 + rules.ARDUPILOT_LAND_DETECT_S
     assert rules.disarm_deadline_s(ardupilot(4, armed=True, touchdown_s=5.0), p) == 15.0
     assert rules.disarm_deadline_s(ardupilot(4, armed=True, armed_s=2.0), p) == 12.0
-    assert rules.disarm_deadline_s(ardupilot(4, armed=True, armed_s=2.0), params(Flavour.ARDUPILOT, DISARM_DELAY=0)) is None
+    never = params(Flavour.ARDUPILOT, DISARM_DELAY=0)
+    assert rules.disarm_deadline_s(ardupilot(4, armed=True, armed_s=2.0), never) is None
 
 
 def test_landed_state():

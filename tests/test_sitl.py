@@ -1,4 +1,4 @@
-"""The pure parts of the full-stack SITL (sim_bridge/sitl.py, sim_bridge/sitl_swarm.py): the episode
+"""The pure parts of the full-stack SITL (sim_bridge/sitl_config.py, sim_bridge/sitl_swarm.py): the episode
 referee, the lock-step world, the generated service configs, the port choice, the telemetry watch.
 The real processes fly in tests/test_sitl_e2e.py."""
 
@@ -20,7 +20,9 @@ from drivers.payloads import Reject, Telemetry
 from pacnav_onboard.config.settings import load_config
 from sim_bridge.runner import run_episode, vehicle_params
 from sim_bridge.scenario import load_scenario
-from sim_bridge.sitl import SitlPorts, choose_ports, load_vehicles, load_world, service_config, write_service_configs
+from sim_bridge.sitl_config import (
+    SitlPorts, choose_ports, load_vehicles, load_world, service_config, write_service_configs,
+)
 from sim_bridge.sensors import SensorClock
 from sim_bridge.sitl_swarm import Episode, EpisodeEnd, SwarmWorld, TelemetryWatch
 from sim_bridge.emulator.vehicle import VehicleEmulator

@@ -18,7 +18,8 @@ from drivers.mavlink_tables import FLAVOURS, ParamType, ProtocolCapability
 # Parameters clients read or set, with the real autopilots' defaults: (value, MAV_PARAM_TYPE).
 PX4_PARAMETERS: Mapping[str, tuple[float, ParamType]] = {
     "COM_OF_LOSS_T": (1.0, ParamType.REAL32),     # offboard setpoint loss timeout, s
-    "COM_OBL_RC_ACT": (0, ParamType.INT32),       # after offboard loss: 0 position, 1 altitude, 2 stabilized, 3 RTL, 4 land, 5 hold, 6 terminate, 7 disarm
+    # after offboard loss: 0 position, 1 altitude, 2 stabilized, 3 RTL, 4 land, 5 hold, 6 terminate, 7 disarm
+    "COM_OBL_RC_ACT": (0, ParamType.INT32),
     "COM_OBC_LOSS_T": (5.0, ParamType.REAL32),    # onboard computer heartbeat loss warning, s
     "COM_DISARM_LAND": (2.0, ParamType.REAL32),   # auto-disarm after landing, s
     "COM_DISARM_PRFLT": (10.0, ParamType.REAL32),  # auto-disarm when armed but not taking off, s
