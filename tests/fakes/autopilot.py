@@ -79,14 +79,6 @@ class _Vehicle:
         self.velocity_sp_enu_m_s: np.ndarray | None = None
         self.events: list[tuple[float, str]] = []
 
-    @property
-    def mode(self) -> Mode:
-        return self.rules.mode
-
-    @property
-    def armed(self) -> bool:
-        return self.rules.armed
-
     def _apply(self, outcome: rules.Outcome) -> MavResult | None:
         before = self.rules
         self.rules = outcome.state
@@ -120,7 +112,7 @@ class _Vehicle:
     def setpoint(self, sp: PositionTargetLocalNed) -> None:
         self.rules = rules.setpoint(self.rules, self.t_s)
         self.velocity_sp_enu_m_s = ned_to_enu(sp.velocity_ned_m_s)
-        self.yaw_rad = yaw_ned_to_enu(sp.yaw_ned_rad) if self.mode is Mode.OFFBOARD else self.yaw_rad
+        self.yaw_rad = yaw_ned_to_enu(sp.yaw_ned_rad) if self.rules.mode is Mode.OFFBOARD else self.yaw_rad
 
     # -- time ----------------------------------------------------------------------------------------
 
@@ -171,9 +163,10 @@ class _Vehicle:
     # -- outputs -------------------------------------------------------------------------------------
 
     def heartbeat(self) -> Heartbeat:
-        base = ModeFlag.CUSTOM_MODE_ENABLED | (ModeFlag.SAFETY_ARMED if self.armed else 0)
+        armed = self.rules.armed
+        base = ModeFlag.CUSTOM_MODE_ENABLED | (ModeFlag.SAFETY_ARMED if armed else 0)
         return Heartbeat(MavType.QUADROTOR, self.table.autopilot, int(base), self.rules.custom_mode,
-                         MavState.ACTIVE if self.armed else MavState.STANDBY)
+                         MavState.ACTIVE if armed else MavState.STANDBY)
 
     def local_position(self) -> LocalPositionNed:
         velocity = self._velocity()
@@ -240,12 +233,12 @@ class FakeAutopilot:
     @property
     def vehicle_mode(self) -> Mode:
         self._sync()
-        return self._vehicle.mode
+        return self._vehicle.rules.mode
 
     @property
     def vehicle_armed(self) -> bool:
         self._sync()
-        return self._vehicle.armed
+        return self._vehicle.rules.armed
 
     @property
     def vehicle_position_enu_m(self) -> np.ndarray:
