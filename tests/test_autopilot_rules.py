@@ -104,10 +104,14 @@ def test_ardupilot_guided_velocity_expires_after_guid_timeout_and_stays_guided()
     assert rules.supervise(never, 100.0, 2.0, 0.0, p).events == ()                # nothing to expire
 
 
-def test_entering_guided_again_forgets_the_expiry():
-    expired = ardupilot(5, armed=True, airborne=True, setpoint_expired=True)
-    assert not rules.set_mode(expired, Mode.OFFBOARD, "pilot").state.setpoint_expired
-    assert rules.set_mode(expired, Mode.HOLD, "pilot").state.setpoint_expired
+def test_entering_guided_starts_without_a_target_and_setpoints_count_only_in_guided():
+    old = ardupilot(5, armed=True, airborne=True, last_setpoint_s=9.0, setpoint_expired=True)
+    entered = rules.set_mode(old, Mode.OFFBOARD, "pilot").state
+    assert not rules.setpoint_active(entered) and rules.failsafe_deadline_s(entered, params(Flavour.ARDUPILOT)) is None
+    assert rules.set_mode(old, Mode.HOLD, "pilot").state.last_setpoint_s == 9.0
+    assert not rules.accepts_setpoints(ardupilot(5)) and rules.accepts_setpoints(ardupilot(4))
+    assert rules.accepts_setpoints(px4(Mode.HOLD))                                # PX4: whatever the mode
+    assert rules.setpoint_active(rules.setpoint(entered, 10.0))
 
 
 # -- arming -------------------------------------------------------------------------------------------

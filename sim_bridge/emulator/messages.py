@@ -154,6 +154,8 @@ def _on_setpoint(v: VehicleEmulator, msg, now_s: float) -> list:
     if not _for_me(v, msg):
         return []
     v.setpoints_received += 1
+    if not rules.accepts_setpoints(v.rules):
+        return []
     setpoint = decode_setpoint(v, msg, now_s)
     if setpoint is not None:
         v.receive_setpoint(setpoint, now_s)

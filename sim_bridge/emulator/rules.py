@@ -131,8 +131,10 @@ def _enter(state: RulesState, custom_mode: int, why: str) -> Outcome:
     # A take-off ends when its mode is left: PX4's Takeoff mode, or ArduPilot's GUIDED take-off.
     if mode is not Mode.TAKEOFF and (state.flavour is Flavour.PX4 or mode is not Mode.OFFBOARD):
         takeoff_up_m = None
-    expired = state.setpoint_expired and not (mode is Mode.OFFBOARD and previous is not Mode.OFFBOARD)
-    new = dataclasses.replace(state, custom_mode=custom_mode, takeoff_up_m=takeoff_up_m, setpoint_expired=expired)
+    new = dataclasses.replace(state, custom_mode=custom_mode, takeoff_up_m=takeoff_up_m)
+    if state.flavour is Flavour.ARDUPILOT and mode is Mode.OFFBOARD and previous is not Mode.OFFBOARD:
+        # ArduCopter/mode_guided.cpp `init`: GUIDED starts holding the current position; no target yet.
+        new = dataclasses.replace(new, last_setpoint_s=-math.inf, setpoint_expired=False)
     return Outcome(new, MavResult.ACCEPTED, (f"mode {previous.value} -> {mode.value} ({why})",))
 
 
@@ -218,11 +220,22 @@ def takeoff(state: RulesState, params7: tuple[float, ...], home_amsl_m: float, p
                    (*events, f"take-off to {height_m:.2f} m"))
 
 
+def accepts_setpoints(state: RulesState) -> bool:
+    """Whether a SET_POSITION_TARGET_LOCAL_NED is taken at all: PX4's mavlink_receiver publishes
+    offboard_control_mode (the signal offboardCheck watches) whatever the mode; ArduCopter's
+    GCS_Mavlink.cpp drops it unless the vehicle is in GUIDED."""
+    return state.flavour is Flavour.PX4 or state.mode is Mode.OFFBOARD
+
+
 def setpoint(state: RulesState, now_s: float) -> RulesState:
-    """A usable SET_POSITION_TARGET_LOCAL_NED arrived: PX4's mavlink_receiver publishes
-    offboard_control_mode (the signal offboardCheck watches) whatever the mode; ArduPilot's GUIDED
-    target is renewed (mode_guided.cpp `update_time_ms`)."""
+    """A usable setpoint arrived (`accepts_setpoints`): PX4's offboard signal is renewed, so is
+    ArduPilot's GUIDED target (mode_guided.cpp `update_time_ms`)."""
     return dataclasses.replace(state, last_setpoint_s=now_s, setpoint_expired=False)
+
+
+def setpoint_active(state: RulesState) -> bool:
+    """The last setpoint still commands the vehicle: there is one and (ArduPilot) it has not expired."""
+    return state.last_setpoint_s > -math.inf and not state.setpoint_expired
 
 
 def supervise(state: RulesState, now_s: float, up_m: float, climb_m_s: float, params: Mapping[str, float]) -> Outcome:

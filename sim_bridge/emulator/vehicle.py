@@ -190,7 +190,8 @@ class VehicleEmulator:
     def _offboard(self, position: np.ndarray, dt_s: float):
         setpoint, airborne = self._setpoint, self.rules.airborne
         # ArduCopter/mode_guided.cpp: velocity targets act only armed and flying (is_disarmed_or_landed).
-        if setpoint is None or self.rules.setpoint_expired or (self.flavour is Flavour.ARDUPILOT and not airborne):
+        if (setpoint is None or not rules.setpoint_active(self.rules)
+                or (self.flavour is Flavour.ARDUPILOT and not airborne)):
             return (self._towards(self._hold_enu_m, position) if airborne else np.zeros(3)), None
         command = np.zeros(3)
         for axis in range(3):

@@ -110,6 +110,8 @@ class _Vehicle:
         self.parameters.set(param.name, param.value)
 
     def setpoint(self, sp: PositionTargetLocalNed) -> None:
+        if not rules.accepts_setpoints(self.rules):
+            return
         self.rules = rules.setpoint(self.rules, self.t_s)
         self.velocity_sp_enu_m_s = ned_to_enu(sp.velocity_ned_m_s)
         self.yaw_rad = yaw_ned_to_enu(sp.yaw_ned_rad) if self.rules.mode is Mode.OFFBOARD else self.yaw_rad
@@ -124,7 +126,7 @@ class _Vehicle:
             return np.array([0.0, 0.0, rules.climb_speed_m_s(self.flavour, self.parameters)])
         if state.mode is Mode.LAND and self.position_enu_m[2] > 0.0:
             return np.array([0.0, 0.0, -rules.land_speed_m_s(self.flavour, self.parameters)])
-        if state.mode is Mode.OFFBOARD and self.velocity_sp_enu_m_s is not None and not state.setpoint_expired:
+        if state.mode is Mode.OFFBOARD and self.velocity_sp_enu_m_s is not None and rules.setpoint_active(state):
             if self.flavour is Flavour.PX4 or state.airborne:
                 return self.velocity_sp_enu_m_s.copy()
         return np.zeros(3)
