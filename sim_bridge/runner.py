@@ -29,12 +29,12 @@ from pacnav_onboard.core.messages import DetectionFrame, OwnState, Scan
 from pacnav_onboard.core.pipeline import Pipeline
 from pacnav_onboard.config.settings import OnboardConfig
 
-from . import sensors
 from pacnav_onboard.core.planning.baselines import make_navigator
 from .metrics import RunOutcome, RunSummary, analyse_run, first_arrival, summarize
 from .scenario import Scenario
-from .vehicles import FleetState, VehicleParams, step_fleet
+from .vehicles import FleetState
 from .world import World, make_world
+from .world_step import WorldStep
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,13 +72,6 @@ def drone_config(base: OnboardConfig, scenario: Scenario, world: World, drone: i
                                mission=dataclasses.replace(base.mission, goal_enu_m=goal))
 
 
-def vehicle_params(scenario: Scenario) -> VehicleParams:
-    d = scenario.dynamics
-    return VehicleParams(time_constant_s=d.time_constant_s, max_accel_m_s2=d.max_accel_m_s2,
-                         max_yaw_rate_rad_s=d.max_yaw_rate_rad_s, body_radius_m=scenario.swarm.body_radius_m,
-                         drift_std_m_per_sqrt_s=d.drift_std_m_per_sqrt_s)
-
-
 def run_rngs(seed: int) -> list[np.random.Generator]:
     """The run's independent random streams (world, detections, LiDAR, odometry) drawn from its seed; the
     SITL draws its world from the same streams, so a seed gives both the same forest and swarm."""
@@ -103,31 +96,30 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
     ground = np.column_stack([world.start_positions_m, np.zeros(n)])
     fleet = FleetState(ground + [0.0, 0.0, scenario.run.start_altitude_m], np.zeros((n, 3)),
                        np.full(n, world.start_yaw_rad), ground, np.zeros((n, 3)))
-    params = vehicle_params(scenario)
+    params = scenario.dynamics
     dt = scenario.run.dt_s
     ticks = int(math.ceil(scenario.run.timeout_s / dt - 1e-9))
     times = np.arange(ticks + 1) * dt
     trajectory = np.empty((ticks + 1, n, 2))
     trajectory[0] = fleet.positions_world_m[:, :2]
     switches = [0] * n
-    detection_clock = sensors.SensorClock(scenario.sensors.detections.rate_hz)
-    lidar_clock = sensors.SensorClock(scenario.sensors.lidar.rate_hz)
+    world_step = WorldStep(scenario, world, params, detect_rng=detect_rng, lidar_rng=lidar_rng,
+                           odometry_rng=odometry_rng)
     no_frames: list[DetectionFrame] = []
     no_detections = [no_frames] * n
     frames: list[list[DetectionFrame]] = no_detections
     scans: list[Scan | None] = [None] * n
     goal, radius = world.goal_m, scenario.arrival_radius_m
-    forest, detection_spec, lidar_spec = world.forest, scenario.sensors.detections, scenario.sensors.lidar
-    body_radius = scenario.swarm.body_radius_m
 
     last = ticks
     for k, t in enumerate(times[:-1].tolist()):
-        positions, yaws = fleet.positions_world_m, fleet.yaws_rad
-        if detection_clock.due(t):
-            frames = [[f] for f in sensors.detect(forest, positions, yaws, detection_spec, t, detect_rng)]
-        if lidar_clock.due(t):
+        yaws = fleet.yaws_rad
+        sensed = world_step.sense(fleet, t, t)
+        if sensed.frames is not None:
+            frames = [[f] for f in sensed.frames]
+        if sensed.scans is not None:
             # The pipeline keeps using a scan until a newer one arrives, as the service hands it over.
-            scans = sensors.scan(forest, positions, yaws, body_radius, lidar_spec, t, lidar_rng)
+            scans = sensed.scans
         commands, yaw_commands = [], []   # the pipelines' commands, made one (N, 3) array by step_fleet
         states = zip(fleet.local_positions_enu_m(), fleet.velocities_world_m_s, yaws.tolist())
         for i, (pipeline, (local, velocity, yaw), own_frames, scan) in enumerate(
@@ -137,7 +129,7 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
             yaw_commands.append(out.command.yaw_rad)
             switches[i] += out.diagnostics.target_switched
         frames = no_detections
-        fleet = step_fleet(fleet, commands, yaw_commands, dt, params, odometry_rng)
+        fleet = world_step.advance(fleet, commands, yaw_commands, dt)
         trajectory[k + 1] = fleet.positions_world_m[:, :2]
         if first_arrival(trajectory[k + 1:k + 2], goal, radius) == 0:
             last = k + 1

@@ -14,14 +14,7 @@ import numpy as np
 from pacnav_onboard.core.angles import wrap_angle
 from pacnav_onboard.core.compiled import kernel
 
-
-@dataclass(frozen=True)
-class VehicleParams:
-    time_constant_s: float = 0.3
-    max_accel_m_s2: float = 3.0
-    max_yaw_rate_rad_s: float = 1.5
-    body_radius_m: float = 0.25
-    drift_std_m_per_sqrt_s: float = 0.0  # random walk of the odometry origin (GNSS-denied estimators drift)
+from .scenario import DynamicsSpec
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,7 +62,7 @@ class FleetState:
                             float(self.yaws_rad[i]), self.origins_world_m[i].copy(), self.drifts_m[i].copy())
 
 
-def step_fleet(state: FleetState, velocity_cmds_enu_m_s, yaw_cmds_rad, dt_s: float, params: VehicleParams,
+def step_fleet(state: FleetState, velocity_cmds_enu_m_s, yaw_cmds_rad, dt_s: float, params: DynamicsSpec,
                rng: np.random.Generator | None = None) -> FleetState:
     """`step` for every vehicle at once; a NaN yaw command (or a non-finite velocity command, replaced
     by zero) is handled per row as `step` handles None."""
@@ -110,7 +103,7 @@ def _step_dynamics(positions, velocities, yaws, v_cmd, yaw_cmd, dt_s, time_const
 
 
 def step(state: VehicleState, velocity_cmd_enu_m_s, yaw_cmd_rad: float | None, dt_s: float,
-         params: VehicleParams, rng: np.random.Generator | None = None) -> VehicleState:
+         params: DynamicsSpec, rng: np.random.Generator | None = None) -> VehicleState:
     """Advance one step: v̇ = (v_cmd − v)/τ with ‖v̇‖ ≤ a_max; yaw turns towards the command at the
     rate limit. Local-frame velocity equals world velocity (the local ENU axes are the world's)."""
     yaw_cmd = np.nan if yaw_cmd_rad is None else yaw_cmd_rad

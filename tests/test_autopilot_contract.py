@@ -29,9 +29,12 @@ from pacnav_onboard.service.backends import AUTOPILOT_BACKENDS
 from pacnav_onboard.core.messages import VelocityCommand
 from pacnav_onboard.config.settings import AutopilotSettings
 
-from sim_bridge.vehicle_emulator import EmulatorThread, EndpointConfig, VehicleEmulator
+from sim_bridge.emulator.udp import EndpointConfig
+from sim_bridge.emulator.vehicle import VehicleEmulator
 
-from tests.mavlink_support import FAST_INTERVALS_S, FAST_PARAMETERS, emulator_thread, free_udp_port, wait_until
+from tests.mavlink_support import (
+    FAST_INTERVALS_S, FAST_PARAMETERS, EmulatorThread, emulator_thread, free_udp_port, wait_until,
+)
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -78,7 +81,7 @@ async def fake_backend(flavour: Flavour, start_cut: bool):
             link, fake.clock.time, lambda: fake.vehicle_mode, lambda: fake.vehicle_position_enu_m,
             lambda: len(fake.setpoints),
             lambda: sum(1 for c in fake.commands if c.name == "DO_SET_MODE"),
-            lambda: [t for t, text in fake.events if text == "offboard lost"],
+            lambda: [t for t, text in fake.events if "offboard setpoints lost" in text],
             fake.set_mode_externally, fake.drop_link, fake.restore_link, garbage, counts_rejected=True)
 
 

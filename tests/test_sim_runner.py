@@ -14,7 +14,8 @@ from sim_bridge.runner import run_batch
 from sim_bridge.metrics import METRICS_KEYS, PER_RUN_KEYS
 from sim_bridge.runner import drone_config, run_episode
 from sim_bridge.scenario import load_scenario, scenario_from_mapping
-from sim_bridge.vehicles import FleetState, VehicleParams, initial_state, step, step_fleet
+from sim_bridge.scenario import DynamicsSpec
+from sim_bridge.vehicles import FleetState, initial_state, step, step_fleet
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ROOT / "config" / "scenarios" / "small.toml"
@@ -88,7 +89,7 @@ def test_pipelines_see_only_their_own_frame_and_sensors(monkeypatch):
 
 
 def test_fleet_step_is_the_single_vehicle_step_on_every_row():
-    params = VehicleParams(drift_std_m_per_sqrt_s=0.05)
+    params = DynamicsSpec(drift_std_m_per_sqrt_s=0.05)
     rng = np.random.default_rng(0)
     vehicles = [initial_state(rng.normal(size=3), rng.uniform(-3, 3)) for _ in range(4)]
     fleet = FleetState.of(vehicles)
@@ -98,7 +99,7 @@ def test_fleet_step_is_the_single_vehicle_step_on_every_row():
     drift_noise = drift_rng.normal(0.0, 0.05 * np.sqrt(0.05), (4, 3))
     for i, v in enumerate(vehicles):
         single = step(v, commands[i], None if np.isnan(yaws[i]) else yaws[i], 0.05,
-                      VehicleParams(), None)
+                      DynamicsSpec(), None)
         assert np.allclose(stepped.positions_world_m[i], single.position_world_m)
         assert stepped.yaws_rad[i] == pytest.approx(single.yaw_rad)
         assert np.allclose(stepped.drifts_m[i], drift_noise[i] * [1, 1, 0])

@@ -1,4 +1,4 @@
-"""The pure parts of the full-stack SITL (sim_bridge/sitl.py, sim_bridge/sitl_swarm.py): the episode
+"""The pure parts of the full-stack SITL (sim_bridge/sitl_config.py, sim_bridge/sitl_swarm.py): the episode
 referee, the lock-step world, the generated service configs, the port choice, the telemetry watch.
 The real processes fly in tests/test_sitl_e2e.py."""
 
@@ -18,12 +18,14 @@ from drivers.autopilot import Flavour
 from drivers.mavlink_tables import MavCmd, MavResult
 from drivers.payloads import Reject, Telemetry
 from pacnav_onboard.config.settings import load_config
-from sim_bridge.runner import run_episode, vehicle_params
+from sim_bridge.runner import run_episode
 from sim_bridge.scenario import load_scenario
-from sim_bridge.sitl import SitlPorts, choose_ports, load_vehicles, load_world, service_config, write_service_configs
+from sim_bridge.sitl_config import (
+    SitlPorts, choose_ports, load_vehicles, load_world, service_config, write_service_configs,
+)
 from sim_bridge.sensors import SensorClock
 from sim_bridge.sitl_swarm import Episode, EpisodeEnd, SwarmWorld, TelemetryWatch
-from sim_bridge.vehicle_emulator import VehicleEmulator
+from sim_bridge.emulator.vehicle import VehicleEmulator
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ROOT / "config" / "scenarios" / "small.toml"
@@ -136,9 +138,9 @@ def _wire(msg):
 
 def _world(scenario_path=SMALL):
     scenario, world, rngs = load_world(scenario_path)
-    params = vehicle_params(scenario)
+    params = scenario.dynamics
     emulators = [VehicleEmulator(v.system_id, Flavour.PX4, now_s=0.0, start_world_m=v.start_world_m,
-                                 yaw_rad=v.yaw_rad, vehicle_params=params) for v in load_vehicles(scenario_path)]
+                                 yaw_rad=v.yaw_rad, dynamics=params) for v in load_vehicles(scenario_path)]
     episode = Episode(len(emulators), world.goal_m, scenario.arrival_radius_m, scenario.run.timeout_s, 2.0, 60.0)
     sim = SwarmWorld(scenario, world, emulators, params, episode, start_s=0.0, detect_rng=rngs[0],
                      lidar_rng=rngs[1], odometry_rng=rngs[2])
