@@ -2,9 +2,19 @@
 
 One session per process: peer mode by default, multicast scouting off (a drone's data stays on the
 endpoints it is told about), explicit listen/connect endpoints from the config. `router` mode lets a
-Python process act as the rendezvous point where `zenohd` is not available. Sensor data is published
-with `express` (no batching: latency matters more than throughput here) and the default DROP congestion
-control, so a stalled subscriber never blocks a publisher.
+Python process act as the rendezvous point where `zenohd` is not available. Everything is published
+with `express` (no batching: latency matters more than throughput here). Congestion control is chosen
+per channel (`CONGESTION_CONTROL`):
+
+- Detections, scans and telemetry: DROP. When a link's transmit queue is full (two batches per priority
+  by default) for longer than `wait_before_drop` (1 ms), the message being put is discarded. At sensor
+  and telemetry rates (tens of Hz, one small message each) that queue never fills, even on a loaded
+  onboard computer; it fills only in bursts of many puts in a row, or behind a stalled subscriber. Then
+  the next frame supersedes the lost one within a period, while BLOCK would stall the producer (the
+  perception process, or the simulator's world) behind a stalled service and finally close the session
+  (`wait_before_close`). A lost frame is one stale period; a blocked producer is every frame stale.
+- Requests (START, HOLD, LAND): BLOCK. They are rare and each one matters: a dropped LAND is not
+  superseded by anything.
 """
 
 from __future__ import annotations
@@ -23,6 +33,13 @@ from pacnav_onboard.core.messages import Request
 from . import payloads
 from .payloads import Reject, Telemetry
 from .sensor_source import INPUTS, Channel, SensorHandler, dispatch
+
+CONGESTION_CONTROL = {
+    Channel.DETECTIONS: zenoh.CongestionControl.DROP,
+    Channel.SCAN: zenoh.CongestionControl.DROP,
+    Channel.TELEMETRY: zenoh.CongestionControl.DROP,
+    Channel.COMMAND: zenoh.CongestionControl.BLOCK,
+}
 
 
 def key_expr(settings: ZenohSettings, uav: str, channel: Channel) -> str:
@@ -74,13 +91,31 @@ class ZenohSession:
             raise RuntimeError(f"{type(self).__name__} used outside its context")
         return self._session
 
-    def put(self, key: str, payload: bytes) -> None:
+    def publisher(self, key: str, congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.DROP
+                  ) -> zenoh.Publisher:
+        """The publisher of `key`, declared on first use with `congestion_control`."""
         with self._lock:
             publisher = self._publishers.get(key)
             if publisher is None:
-                publisher = self.session.declare_publisher(key, express=True)
+                publisher = self.session.declare_publisher(key, express=True, congestion_control=congestion_control)
                 self._publishers[key] = publisher
-        publisher.put(payload)
+        return publisher
+
+    def put(self, key: str, payload: bytes,
+            congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.DROP) -> None:
+        self.publisher(key, congestion_control).put(payload)
+
+    def wait_for_subscriber(self, key: str, timeout_s: float,
+                            congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.DROP) -> bool:
+        """Whether a subscriber matches `key` within `timeout_s`: from then on what is put on it is routed
+        to that subscriber (before, Zenoh sends it nowhere)."""
+        publisher = self.publisher(key, congestion_control)
+        matched = threading.Event()
+        listener = publisher.declare_matching_listener(lambda status: status.matching and matched.set())
+        try:
+            return publisher.matching_status or matched.wait(timeout_s)
+        finally:
+            listener.undeclare()
 
     @contextlib.contextmanager
     def subscription(self, key: str, on_payload: Callable[[bytes], None]) -> Iterator[None]:
@@ -119,7 +154,11 @@ class ZenohIO(ZenohSession):
         return self.subscription(self.key(Channel.TELEMETRY), lambda p: callback(payloads.decode_telemetry(p)))
 
     def _put(self, channel: Channel, payload: bytes) -> None:
-        self.put(self.key(channel), payload)
+        self.put(self.key(channel), payload, CONGESTION_CONTROL[channel])
+
+    def wait_for_subscriber_of(self, channel: Channel, timeout_s: float) -> bool:
+        """Whether this drone's `channel` has a subscriber within `timeout_s` (see `wait_for_subscriber`)."""
+        return self.wait_for_subscriber(self.key(channel), timeout_s, CONGESTION_CONTROL[channel])
 
     def publish(self, telemetry: Telemetry) -> None:
         self._put(Channel.TELEMETRY, payloads.encode_telemetry(telemetry))

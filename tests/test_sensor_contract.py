@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from drivers import payloads
-from drivers.sensor_source import Channel
+from drivers.sensor_source import INPUTS, Channel
 from tests.fakes.sensor_bus import InMemoryBus
 from pacnav_onboard.core.messages import DetectionFrame, Scan
 from pacnav_onboard.config.settings import ZenohSettings
@@ -87,17 +87,12 @@ def backend(request):
 
 @contextlib.contextmanager
 def subscribed(service, producer):
-    """Subscribe, then wait until the producer's data demonstrably reaches the subscriber (Zenoh needs a
-    moment to connect and propagate the subscription), and start from a clean record."""
+    """Subscribe, then wait until the producer sees a subscriber on every input channel (Zenoh needs a
+    moment to connect and propagate the subscription; what is put before goes nowhere)."""
     recorder = Recorder()
     with service.subscribe(recorder):
-        deadline = time.monotonic() + 10.0
-        while not recorder.items:
-            assert time.monotonic() < deadline, "backend never delivered"
-            producer.publish_request(Request.START)
-            time.sleep(0.02)
-        time.sleep(0.05)
-        recorder.clear()
+        for channel in INPUTS:
+            assert producer.wait_for_subscriber_of(channel, 10.0), f"no subscriber of {channel.value}"
         yield recorder
 
 
@@ -109,6 +104,9 @@ def test_detections_arrive_decoded_in_order_on_a_backend_thread(backend):
     service, producer, _ = backend
     with subscribed(service, producer) as rec:
         for k in range(50):
+            # At most two frames in flight: Zenoh drops a detection put while the link's transmit queue
+            # (two messages) is full, which a burst faster than the link drains fills (drivers.zenoh_io).
+            rec.wait(k - 1)
             producer.publish_detections(frame(1.7e9 + k * 0.05))
         items = rec.wait(50)
     assert [kind for kind, _ in items] == ["detections"] * 50
@@ -197,3 +195,18 @@ def test_a_python_router_is_a_rendezvous_point_for_peers_and_clients():
         with subscribed(service, producer) as rec:
             producer.publish_detections(frame(5.0))
             assert rec.wait(1)[0][1].t_s == 5.0
+
+
+def test_zenoh_requests_wait_for_the_link_and_sensor_frames_never_block_it():
+    import zenoh
+
+    from drivers.zenoh_io import ZenohIO
+
+    with ZenohIO(ZenohSettings(mode="peer", listen=(free_endpoint(),), connect=()), UAV) as io:
+        io.publish_request(Request.START)
+        io.publish_detections(frame(1.0))
+        io.publish_scan(Scan(1.0, np.zeros(1), np.ones(1), 8.0))
+        io.publish(payloads.Telemetry(t_s=1.0, uav=UAV, phase="ready", counters={}))
+        declared = {c: io.publisher(io.key(c)).congestion_control for c in Channel}
+    assert declared == {Channel.COMMAND: zenoh.CongestionControl.BLOCK, Channel.DETECTIONS: zenoh.CongestionControl.DROP,
+                        Channel.SCAN: zenoh.CongestionControl.DROP, Channel.TELEMETRY: zenoh.CongestionControl.DROP}

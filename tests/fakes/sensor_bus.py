@@ -73,3 +73,8 @@ class InMemoryIO:
 
     def publish_raw(self, channel: Channel, payload: bytes) -> None:
         self.bus._publish(self.uav, channel, payload)
+
+    def wait_for_subscriber_of(self, channel: Channel, timeout_s: float) -> bool:
+        """Subscriptions take effect at once here: whether `channel` has a subscriber now."""
+        with self.bus._lock:
+            return bool(self.bus._subscribers.get((self.uav, channel)))
