@@ -113,7 +113,7 @@ class ZenohSession:
         matched = threading.Event()
         listener = publisher.declare_matching_listener(lambda status: status.matching and matched.set())
         try:
-            return publisher.matching_status or matched.wait(timeout_s)
+            return publisher.matching_status.matching or matched.wait(timeout_s)
         finally:
             listener.undeclare()
 

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from drivers.autopilot import Flavour, Mode
-from drivers.mavlink_tables import ARM_MAGIC_FORCE, PX4, LandedState, MavResult
+from drivers.mavlink_tables import ARM_MAGIC_FORCE, PX4, LandedState, MavResult, ModeFlag, px4_custom_mode
 from sim_bridge.emulator import rules
 from sim_bridge.emulator.parameters import Parameters
 
@@ -40,29 +40,64 @@ def test_boot_modes():
 # -- OFFBOARD / GUIDED acceptance ---------------------------------------------------------------------
 
 
-def test_px4_offboard_needs_one_setpoint_newer_than_com_of_loss_t():
+def request(state, custom_mode, now_s, p, base_mode=int(ModeFlag.CUSTOM_MODE_ENABLED)):
+    return rules.request_mode(state, base_mode, custom_mode, now_s, p)
+
+
+def test_px4_armed_offboard_needs_one_setpoint_newer_than_com_of_loss_t():
     p, offboard = params(Flavour.PX4), PX4.custom_mode_for(Mode.OFFBOARD)
-    refused = rules.request_mode(px4(), offboard, 10.0, p)
-    assert refused.result == MavResult.DENIED and refused.state.mode is Mode.HOLD
-    one = rules.setpoint(px4(), 10.0)
-    assert rules.request_mode(one, offboard, 10.99, p).state.mode is Mode.OFFBOARD   # a single setpoint will do
-    assert rules.request_mode(one, offboard, 11.0, p).result == MavResult.DENIED      # exactly COM_OF_LOSS_T old
-    assert rules.request_mode(one, offboard, 10.6, params(Flavour.PX4, COM_OF_LOSS_T=0.5)).result == MavResult.DENIED
+    refused = request(px4(armed=True), offboard, 10.0, p)
+    assert refused.result == MavResult.TEMPORARILY_REJECTED and refused.state.mode is Mode.HOLD
+    one = rules.setpoint(px4(armed=True), 10.0)
+    assert request(one, offboard, 10.99, p).state.mode is Mode.OFFBOARD                 # a single setpoint will do
+    assert request(one, offboard, 11.0, p).result == MavResult.TEMPORARILY_REJECTED     # exactly COM_OF_LOSS_T old
+    assert request(one, offboard, 10.6, params(Flavour.PX4, COM_OF_LOSS_T=0.5)).result == MavResult.TEMPORARILY_REJECTED
 
 
-def test_ardupilot_guided_needs_no_setpoint():
-    outcome = rules.request_mode(ardupilot(0), 4, 10.0, params(Flavour.ARDUPILOT))
-    assert outcome.result == MavResult.ACCEPTED and outcome.state.mode is Mode.OFFBOARD
+def test_px4_takes_any_mode_it_knows_while_disarmed_and_checks_it_on_arming():
+    p = params(Flavour.PX4)
+    offboard = request(px4(), PX4.custom_mode_for(Mode.OFFBOARD), 10.0, p)
+    assert offboard.result == MavResult.ACCEPTED and offboard.state.mode is Mode.OFFBOARD
+    assert rules.arm(offboard.state, 10.0, p).result == MavResult.TEMPORARILY_REJECTED       # no setpoint
+    assert rules.arm(rules.setpoint(offboard.state, 10.0), 10.5, p).state.armed
+    position = request(px4(), px4_custom_mode(3), 0.0, p)
+    assert position.result == MavResult.ACCEPTED and position.state.mode is Mode.MANUAL
+    assert rules.arm(position.state, 0.0, p).result == MavResult.TEMPORARILY_REJECTED        # no RC
+    assert request(px4(armed=True), px4_custom_mode(3), 0.0, p).result == MavResult.TEMPORARILY_REJECTED
+    assert request(px4(armed=True), PX4.custom_mode_for(Mode.MISSION), 0.0, p).result == MavResult.TEMPORARILY_REJECTED
+    assert request(px4(armed=True), PX4.custom_mode_for(Mode.LAND), 0.0, p).state.mode is Mode.LAND
 
 
-def test_unknown_modes_are_denied_and_px4_takeoff_mode_starts_a_take_off():
+def test_px4_mode_requests_it_does_not_know():
+    p, hold = params(Flavour.PX4), px4()
+    for unknown_main in (0, 8, 9, 12):                                 # accepted, nothing changes
+        unchanged = request(hold, px4_custom_mode(unknown_main), 0.0, p)
+        assert unchanged.result == MavResult.ACCEPTED and unchanged.state == hold
+    for unsupported_sub in (1, 7, 10):                                 # "Unsupported auto mode"
+        assert request(hold, px4_custom_mode(4, unsupported_sub), 0.0, p).result == MavResult.TEMPORARILY_REJECTED
+    assert request(px4(Mode.OFFBOARD), px4_custom_mode(4, 0), 0.0, p).state.mode is Mode.MISSION
+    # without the custom-mode flag the base mode's flags are read
+    assert request(hold, 0, 0.0, p, base_mode=int(ModeFlag.AUTO_ENABLED)).state.mode is Mode.MISSION
+    assert request(hold, 0, 0.0, p, base_mode=int(ModeFlag.MANUAL_INPUT_ENABLED)).state.custom_mode == px4_custom_mode(1)
+    assert request(hold, 0, 0.0, p, base_mode=0).state == hold
+
+
+def test_ardupilot_mode_requests():
+    p = params(Flavour.ARDUPILOT)
+    outcome = request(ardupilot(0), 4, 10.0, p)
+    assert outcome.result == MavResult.ACCEPTED and outcome.state.mode is Mode.OFFBOARD      # GUIDED: no setpoint needed
+    assert request(ardupilot(), 99, 0.0, p).result == MavResult.FAILED                     # no such mode
+    assert request(ardupilot(), 3, 0.0, p).result == MavResult.FAILED                      # Auto, empty mission
+    assert request(ardupilot(), 4, 0.0, p, base_mode=0).result == MavResult.DENIED         # no custom-mode flag
+
+
+def test_px4_takeoff_mode_takes_off_when_armed():
     p = params(Flavour.PX4, MIS_TAKEOFF_ALT=4.0)
-    assert rules.request_mode(px4(), PX4.custom_mode_for(Mode.OFFBOARD) | 9 << 16, 0.0, p).result == MavResult.DENIED
-    assert rules.request_mode(ardupilot(), 99, 0.0, params(Flavour.ARDUPILOT)).result == MavResult.DENIED
-    started = rules.request_mode(px4(armed=True), PX4.custom_mode_for(Mode.TAKEOFF), 0.0, p)
+    started = request(px4(armed=True), PX4.custom_mode_for(Mode.TAKEOFF), 0.0, p)
     assert started.state.mode is Mode.TAKEOFF and started.state.takeoff_up_m == 4.0
-    disarmed = rules.request_mode(px4(), PX4.custom_mode_for(Mode.TAKEOFF), 0.0, p)
+    disarmed = request(px4(), PX4.custom_mode_for(Mode.TAKEOFF), 0.0, p)
     assert disarmed.state.takeoff_up_m is None
+    assert rules.arm(disarmed.state, 1.0, p).state.takeoff_up_m == 4.0
 
 
 # -- setpoint-loss failsafes --------------------------------------------------------------------------
@@ -118,48 +153,73 @@ def test_entering_guided_starts_without_a_target_and_setpoints_count_only_in_gui
 
 
 def test_px4_arming_is_refused_in_land_and_return():
-    assert rules.arm(px4(Mode.LAND), 0.0).result == MavResult.DENIED
-    assert rules.arm(px4(Mode.RTL), 0.0).result == MavResult.DENIED
-    armed = rules.arm(px4(Mode.HOLD), 3.0)
+    p = params(Flavour.PX4)
+    assert rules.arm(px4(Mode.LAND), 0.0, p).result == MavResult.TEMPORARILY_REJECTED
+    assert rules.arm(px4(Mode.RTL), 0.0, p).result == MavResult.TEMPORARILY_REJECTED
+    armed = rules.arm(px4(Mode.HOLD), 3.0, p)
     assert armed.result == MavResult.ACCEPTED and armed.state.armed and armed.state.armed_s == 3.0
+    assert rules.arm(armed.state, 4.0, p).result == MavResult.ACCEPTED and rules.arm(armed.state, 4.0, p).events == ()
 
 
 @pytest.mark.parametrize("custom_mode, result", [(0, MavResult.ACCEPTED), (2, MavResult.ACCEPTED),
                                                  (4, MavResult.ACCEPTED), (5, MavResult.ACCEPTED),
-                                                 (16, MavResult.ACCEPTED), (3, MavResult.FAILED),
-                                                 (6, MavResult.FAILED), (9, MavResult.FAILED),
-                                                 (17, MavResult.FAILED)])
+                                                 (13, MavResult.ACCEPTED), (16, MavResult.ACCEPTED),
+                                                 (18, MavResult.ACCEPTED), (20, MavResult.ACCEPTED),
+                                                 (24, MavResult.ACCEPTED), (3, MavResult.FAILED),
+                                                 (6, MavResult.FAILED), (7, MavResult.FAILED), (9, MavResult.FAILED),
+                                                 (17, MavResult.FAILED), (21, MavResult.FAILED)])
 def test_ardupilot_arms_only_in_modes_that_allow_it(custom_mode, result):
-    outcome = rules.arm(ardupilot(custom_mode), 0.0)
+    outcome = rules.arm(ardupilot(custom_mode), 0.0, params(Flavour.ARDUPILOT))
     assert outcome.result == result and outcome.state.armed == (result == MavResult.ACCEPTED)
 
 
-@pytest.mark.parametrize("flavour", [Flavour.PX4, Flavour.ARDUPILOT])
-def test_disarm_is_refused_in_the_air_unless_forced(flavour):
+@pytest.mark.parametrize("flavour, refused", [(Flavour.PX4, MavResult.TEMPORARILY_REJECTED),
+                                              (Flavour.ARDUPILOT, MavResult.FAILED)])
+def test_disarm_is_refused_in_the_air_unless_forced(flavour, refused):
     flying = dataclasses.replace(rules.boot(flavour), armed=True, airborne=True)
-    assert rules.disarm(flying, 0.0).result == MavResult.DENIED and rules.disarm(flying, 0.0).state.armed
+    assert rules.disarm(flying, 0.0).result == refused and rules.disarm(flying, 0.0).state.armed
     forced = rules.disarm(flying, ARM_MAGIC_FORCE)
     assert forced.result == MavResult.ACCEPTED and not forced.state.armed
     on_ground = rules.disarm(dataclasses.replace(rules.boot(flavour), armed=True), 0.0)
     assert not on_ground.state.armed and on_ground.events == ("disarmed (commanded)",)
+    assert rules.disarm(rules.boot(flavour), 0.0).result == MavResult.ACCEPTED                 # already disarmed
+
+
+@pytest.mark.parametrize("flavour, other", [(Flavour.PX4, None), (Flavour.ARDUPILOT, MavResult.UNSUPPORTED)])
+def test_arm_disarm_reads_param1(flavour, other):
+    p = params(flavour)
+    state = px4() if flavour is Flavour.PX4 else ardupilot(4)
+    assert rules.arm_disarm(state, (1.0, 0.0), 0.0, p).state.armed
+    assert not rules.arm_disarm(dataclasses.replace(state, armed=True), (0.0, 0.0), 0.0, p).state.armed
+    assert rules.arm_disarm(state, (2.0, 0.0), 0.0, p).result == other        # PX4: no acknowledgement at all
 
 
 # -- take-off -----------------------------------------------------------------------------------------
 
 
-def test_px4_takeoff_needs_arming_and_takes_param7_as_amsl_or_mis_takeoff_alt():
+def test_px4_takeoff_takes_param7_as_amsl_or_mis_takeoff_alt_and_waits_for_arming():
     p = params(Flavour.PX4, MIS_TAKEOFF_ALT=3.5)
-    assert rules.takeoff(px4(), takeoff_params(NAN), HOME_AMSL_M, p).result == MavResult.DENIED
     by_param = rules.takeoff(px4(armed=True), takeoff_params(NAN), HOME_AMSL_M, p)
+    assert by_param.result == MavResult.ACCEPTED
     assert by_param.state.mode is Mode.TAKEOFF and by_param.state.takeoff_up_m == 3.5
     amsl = rules.takeoff(px4(armed=True), takeoff_params(HOME_AMSL_M + 6.0), HOME_AMSL_M, p)
     assert amsl.state.takeoff_up_m == pytest.approx(6.0)
-    assert rules.takeoff(px4(armed=True, airborne=True), takeoff_params(NAN), HOME_AMSL_M, p).result == MavResult.FAILED
+    pending = rules.takeoff(px4(), takeoff_params(HOME_AMSL_M + 6.0), HOME_AMSL_M, p)         # disarmed: accepted
+    assert pending.result == MavResult.ACCEPTED and pending.state.mode is Mode.TAKEOFF
+    assert rules.landed_state(pending.state) is LandedState.ON_GROUND
+    assert rules.supervise(pending.state, 1.0, 0.0, 0.0, p).state.takeoff_up_m == pytest.approx(6.0)   # waits
+    armed = rules.arm(pending.state, 2.0, p).state
+    assert armed.takeoff_up_m == pytest.approx(6.0) and rules.landed_state(armed) is LandedState.TAKEOFF
+    in_air = rules.takeoff(px4(armed=True, airborne=True), takeoff_params(NAN), HOME_AMSL_M, p)
+    assert in_air.result == MavResult.ACCEPTED
+    done = rules.supervise(in_air.state, 1.0, 8.0, 0.0, p)                                     # already higher
+    assert done.state.mode is Mode.HOLD and done.events == (rules.TAKEOFF_COMPLETE,)
 
 
 @pytest.mark.parametrize("custom_mode, param3, result", [(4, 0.0, MavResult.ACCEPTED), (5, 0.0, MavResult.ACCEPTED),
                                                          (16, 0.0, MavResult.ACCEPTED), (2, 0.0, MavResult.FAILED),
-                                                         (2, 1.0, MavResult.ACCEPTED), (0, 1.0, MavResult.FAILED)])
+                                                         (2, 1.0, MavResult.ACCEPTED), (13, 0.0, MavResult.FAILED),
+                                                         (13, 1.0, MavResult.ACCEPTED), (0, 1.0, MavResult.FAILED)])
 def test_ardupilot_takeoff_only_in_modes_with_user_takeoff(custom_mode, param3, result):
     outcome = rules.takeoff(ardupilot(custom_mode, armed=True), takeoff_params(2.0, param3), HOME_AMSL_M,
                             params(Flavour.ARDUPILOT))

@@ -215,7 +215,8 @@ def test_arm_takeoff_land_disarm(flavour):
     assert up_m(client) == pytest.approx(2.0, abs=0.12)
     assert emulator.landed_state() is LandedState.IN_AIR
     assert emulator.mode is (Mode.HOLD if flavour is Flavour.PX4 else Mode.OFFBOARD)
-    assert client.ack(MavCmd.COMPONENT_ARM_DISARM, 0.0) == MavResult.DENIED          # not in the air
+    not_landed = MavResult.TEMPORARILY_REJECTED if flavour is Flavour.PX4 else MavResult.FAILED
+    assert client.ack(MavCmd.COMPONENT_ARM_DISARM, 0.0) == not_landed               # not in the air
     assert client.ack(MavCmd.NAV_LAND) == MavResult.ACCEPTED
     client.run(1.0)
     assert emulator.landed_state() is LandedState.LANDING
@@ -226,10 +227,16 @@ def test_arm_takeoff_land_disarm(flavour):
     assert texts[-2:] == ["touchdown", "disarmed (landed)"]
 
 
-def test_takeoff_needs_arming_and_ardupilot_needs_guided():
+def test_px4_takeoff_waits_for_arming_and_ardupilot_takeoff_needs_arming_and_guided():
     px4 = vehicle(Flavour.PX4)
-    assert px4.ack(MavCmd.NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan) == MavResult.DENIED
+    assert px4.ack(MavCmd.NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan) == MavResult.ACCEPTED
+    px4.run(1.0)
+    assert px4.emulator.mode is Mode.TAKEOFF and up_m(px4) == pytest.approx(0.0, abs=1e-9)   # disarmed: waits
+    assert px4.ack(MavCmd.COMPONENT_ARM_DISARM, 1.0) == MavResult.ACCEPTED
+    px4.run(3.0)
+    assert up_m(px4) == pytest.approx(px4.emulator.param("MIS_TAKEOFF_ALT"), abs=0.12) and px4.emulator.mode is Mode.HOLD
     ardupilot = vehicle(Flavour.ARDUPILOT)
+    assert ardupilot.ack(MavCmd.NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 2.0) == MavResult.FAILED  # not armed
     assert ardupilot.ack(MavCmd.COMPONENT_ARM_DISARM, 1.0) == MavResult.ACCEPTED       # stabilize is armable
     assert ardupilot.ack(MavCmd.NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 2.0) == MavResult.FAILED  # not in GUIDED
     assert ardupilot.set_mode(Mode.OFFBOARD) == MavResult.ACCEPTED
@@ -244,13 +251,13 @@ def test_px4_takeoff_altitude_amsl_in_param7():
     assert up_m(client) == pytest.approx(3.0, abs=0.12)
 
 
-def test_px4_offboard_needs_a_stream_and_falls_back_after_com_of_loss_t():
+def test_px4_offboard_takes_one_setpoint_younger_than_com_of_loss_t_and_holds_once_they_stop():
     client = airborne(Flavour.PX4)
     emulator = client.emulator
-    assert client.set_mode(Mode.OFFBOARD) == MavResult.DENIED                       # no setpoints yet
+    assert client.set_mode(Mode.OFFBOARD) == MavResult.TEMPORARILY_REJECTED         # no setpoints yet
     client.setpoint((0.0, 1.0, 0.0), yaw=math.pi / 2)
     client.run(1.02)
-    assert client.set_mode(Mode.OFFBOARD) == MavResult.DENIED                       # last one COM_OF_LOSS_T old
+    assert client.set_mode(Mode.OFFBOARD) == MavResult.TEMPORARILY_REJECTED         # last one COM_OF_LOSS_T old
     client.run(0.6, each_tick=lambda: client.setpoint((0.0, 1.0, 0.0), yaw=math.pi / 2))
     assert client.set_mode(Mode.OFFBOARD) == MavResult.ACCEPTED                     # a recent setpoint is enough
     x0 = emulator.state.local_position_enu_m()[0]
@@ -339,8 +346,17 @@ def test_legacy_set_mode_and_pilot_switch():
     px4 = vehicle(Flavour.PX4)
     px4.emulator.set_mode(Mode.LAND, 0.0)
     assert px4.emulator.mode is Mode.LAND and px4.emulator.mode_commands_received == 0
-    assert px4.ack(MavCmd.DO_SET_MODE, 1.0, 9.0, 0.0) == MavResult.DENIED                     # no such main mode
-    assert px4.ack(MavCmd.COMPONENT_ARM_DISARM, 1.0) == MavResult.DENIED                     # not armable in LAND
+    assert px4.ack(MavCmd.DO_SET_MODE, 1.0, 9.0, 0.0) == MavResult.ACCEPTED                   # no such main mode:
+    assert px4.emulator.mode is Mode.LAND                                                      # nothing changes
+    assert px4.ack(MavCmd.DO_SET_MODE, 1.0, 4.0, 1.0) == MavResult.TEMPORARILY_REJECTED       # auto "ready"
+    assert px4.ack(MavCmd.COMPONENT_ARM_DISARM, 1.0) == MavResult.TEMPORARILY_REJECTED       # not armable in LAND
+    assert px4.command(MavCmd.COMPONENT_ARM_DISARM, 2.0) == []                                # param1 neither 0 nor 1
+    ardupilot = vehicle(Flavour.ARDUPILOT)
+    assert ardupilot.ack(MavCmd.DO_SET_MODE, 1.0, 99.0) == MavResult.FAILED                    # no such mode
+    assert ardupilot.ack(MavCmd.COMPONENT_ARM_DISARM, 2.0) == MavResult.UNSUPPORTED
+    wrong_frame = mavlink.MAVLink_command_int_message(1, 1, mavlink.MAV_FRAME_GLOBAL, MavCmd.NAV_TAKEOFF, 0, 0,
+                                                      0, 0, 0, 0, 0, 0, 2.0)
+    assert of_type(ardupilot.send(wrong_frame), "COMMAND_ACK")[0].result == MavResult.DENIED
 
 
 def test_ground_stops_the_vehicle():

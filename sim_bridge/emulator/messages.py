@@ -14,7 +14,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from drivers.autopilot import Flavour, Mode
 from drivers.frames import ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
-from drivers.mavlink_tables import MavCmd, MavComponent, MavFrame, MavResult, MissionResult, ModeFlag, MsgId, TypeMask
+from drivers.mavlink_tables import MavCmd, MavComponent, MavFrame, MavResult, MissionResult, MsgId, TypeMask
 
 from . import rules, telemetry
 
@@ -69,6 +69,8 @@ def _on_command_long(v: VehicleEmulator, msg, now_s: float) -> list:
 def _on_command_int(v: VehicleEmulator, msg, now_s: float) -> list:
     if not _for_me(v, msg):
         return []
+    if msg.command == MavCmd.NAV_TAKEOFF and (refused := _takeoff_frame_refused(v, msg)) is not None:
+        return [_ack(msg, msg.command, refused)]
     params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
     return _command(v, msg, msg.command, params, now_s)
 
@@ -78,16 +80,23 @@ def _command(v: VehicleEmulator, msg, command: int, p: tuple[float, ...], now_s:
     if handler is None:
         return [_ack(msg, command, MavResult.UNSUPPORTED)]
     result, extra = handler(v, p, now_s)
-    return [*extra, _ack(msg, command, result)]
+    return [*extra] if result is None else [*extra, _ack(msg, command, result)]   # None: not acknowledged
 
 
 def _cmd_arm(v: VehicleEmulator, p, now_s):
-    outcome = rules.arm(v.rules, now_s) if p[0] == 1.0 else rules.disarm(v.rules, p[1])
-    return v.apply(outcome, now_s), []
+    return v.apply(rules.arm_disarm(v.rules, p, now_s, v.parameters), now_s), []
 
 
 def _cmd_takeoff(v: VehicleEmulator, p, now_s):
     return v.apply(rules.takeoff(v.rules, p, v.home[2], v.parameters), now_s), []
+
+
+def _takeoff_frame_refused(v: VehicleEmulator, msg) -> MavResult | None:
+    """ArduCopter GCS_Mavlink.cpp `handle_MAV_CMD_NAV_TAKEOFF`: a COMMAND_INT take-off whose frame is
+    not GLOBAL_RELATIVE_ALT is DENIED (a COMMAND_LONG one is taken as that frame)."""
+    if v.flavour is Flavour.ARDUPILOT and msg.frame != mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT:
+        return MavResult.DENIED
+    return None
 
 
 def _cmd_land(v: VehicleEmulator, p, now_s):
@@ -100,19 +109,16 @@ def _cmd_rtl(v: VehicleEmulator, p, now_s):
 
 def _cmd_set_mode(v: VehicleEmulator, p, now_s):
     v.mode_commands_received += 1
-    if not int(p[0]) & ModeFlag.CUSTOM_MODE_ENABLED:
-        return MavResult.DENIED, []
     custom_mode = v.table.custom_mode_from_params(p[0], p[1], p[2])
-    return v.apply(rules.request_mode(v.rules, custom_mode, now_s, v.parameters), now_s), []
+    return v.apply(rules.request_mode(v.rules, int(p[0]), custom_mode, now_s, v.parameters), now_s), []
 
 
 def _on_set_mode(v: VehicleEmulator, msg, now_s: float) -> list:
     if not _for_me(v, msg, with_component=False):
         return []
     v.mode_commands_received += 1
-    result = MavResult.DENIED
-    if msg.base_mode & ModeFlag.CUSTOM_MODE_ENABLED:
-        result = v.apply(rules.request_mode(v.rules, msg.custom_mode, now_s, v.parameters), now_s)
+    result = v.apply(rules.request_mode(v.rules, msg.base_mode, msg.custom_mode, now_s, v.parameters), now_s)
+    # PX4 turns SET_MODE into a DO_SET_MODE command (its ack says so); ArduPilot acknowledges the message id
     command = MavCmd.DO_SET_MODE if v.flavour is Flavour.PX4 else mavlink.MAVLINK_MSG_ID_SET_MODE
     return [_ack(msg, command, result)]
 

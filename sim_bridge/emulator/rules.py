@@ -11,7 +11,14 @@ of every rule and differ only in how they move the airframe.
 Parameters are read by their real names from a mapping (`parameters.defaults` gives the autopilots'
 defaults), so a client that sets `COM_OF_LOSS_T` or `GUID_TIMEOUT` over MAVLink changes the rule.
 Sources are cited as paths in PX4-Autopilot (`src/modules/commander/...`) and ardupilot
-(`ArduCopter/...`).
+(`ArduCopter/...`, `libraries/GCS_MAVLink/...`).
+
+The answers are the real ones: PX4's commander answers every refused mode change, arming, disarming
+and take-off with MAV_RESULT_TEMPORARILY_REJECTED (Commander.cpp `handle_command`: a transition that
+is not allowed now); ArduPilot answers them with MAV_RESULT_FAILED (GCS_Common.cpp
+`_set_mode_common`, `handle_command_component_arm_disarm`; ArduCopter/GCS_Mavlink.cpp
+`handle_MAV_CMD_NAV_TAKEOFF`), DENIED only for malformed requests. The emulated vehicles have no RC
+and an empty mission store, which decides some of the answers.
 """
 
 from __future__ import annotations
@@ -22,7 +29,8 @@ from dataclasses import dataclass
 from typing import Mapping
 
 from drivers.autopilot import Flavour, Mode
-from drivers.mavlink_tables import ARM_MAGIC_FORCE, FLAVOURS, FlavourTable, LandedState, MavResult
+from drivers.mavlink_tables import (ARM_MAGIC_FORCE, FLAVOURS, FlavourTable, LandedState, MavResult, ModeFlag,
+                                    px4_custom_mode, px4_main_sub)
 
 #: local up above which an armed vehicle counts as airborne (the land detector's "not landed")
 AIRBORNE_UP_M = 0.1
@@ -36,17 +44,32 @@ TAKEOFF_REACHED_M = 0.1
 #: (ArduCopter/mode_land.cpp disarms as soon as land_complete is set)
 ARDUPILOT_LAND_DETECT_S = 1.0
 
-# ArduCopter/mode.h `allows_arming`: stabilize 0, acro 1, alt-hold 2, guided 4 (from a ground station),
-# loiter 5, drift 11, sport 13, poshold 16. Not auto 3 (unless AUTO_OPTIONS), RTL 6, circle 7, land 9,
-# brake 17.
-_ARDUPILOT_ARMABLE_MODES = frozenset({0, 1, 2, 4, 5, 11, 13, 16})
+# ArduCopter/mode.h `allows_arming` true: stabilize 0, acro 1, alt-hold 2, guided 4 and guided-nogps 20
+# (ModeGuided: always from a ground station), loiter 5, drift 11, sport 13, poshold 16, throw 18,
+# flowhold 22, zigzag 24. False: auto 3 (unless AUTO_OPTIONS bit 0), RTL 6, circle 7, land 9, flip 14,
+# autotune 15, brake 17, avoid-ADSB 19, smart-RTL 21, follow 23, system-id 25.
+_ARDUPILOT_ARMABLE_MODES = frozenset({0, 1, 2, 4, 5, 11, 13, 16, 18, 20, 22, 24})
 # ArduCopter/mode.h `has_user_takeoff(must_navigate)`: guided 4, loiter 5 and poshold 16 always;
-# alt-hold 2 and sport 13 only when the pilot may navigate (NAV_TAKEOFF param3 non-zero).
+# alt-hold 2, sport 13 and flowhold 22 only when the pilot may navigate (`!must_navigate`, and
+# GCS_Mavlink.cpp passes must_navigate = is_zero(param3)).
 _ARDUPILOT_TAKEOFF_MODES = frozenset({4, 5, 16})
-_ARDUPILOT_TAKEOFF_MODES_PILOT_NAVIGATES = frozenset({2, 13})
-# PX4 ModeUtil/mode_requirements.cpp: `mode_req_prevent_arming` is set for Land and Return (among
-# others the emulator does not fly: follow-target, precision land, orbit, descend, termination).
+_ARDUPILOT_TAKEOFF_MODES_PILOT_NAVIGATES = frozenset({2, 13, 22})
+_ARDUPILOT_AUTO = 3
+# PX4 ModeUtil/mode_requirements.cpp: `mode_req_prevent_arming` is set for Land, Return, precision land
+# (all Mode.LAND / Mode.RTL here) and follow-target (among others the emulator does not fly: orbit,
+# descend, termination).
 _PX4_NOT_ARMABLE = frozenset({Mode.LAND, Mode.RTL})
+_PX4_FOLLOW_TARGET = px4_custom_mode(4, 8)
+# Commander.cpp `handle_command` DO_SET_MODE: the main modes it maps to a navigation state (manual 1,
+# altitude 2, position 3, auto 4, acro 5, offboard 6, stabilized 7; any other changes nothing and is
+# accepted), and the auto sub-modes (0 = mission; ready 1, the old RTGS 7 and VTOL take-off 10 are
+# "Unsupported auto mode"; external 11-18 need a registered external mode, which the emulator never has).
+_PX4_MAIN_MODES = frozenset(range(1, 8))
+_PX4_AUTO = 4
+_PX4_AUTO_SUB_MODES = frozenset({0, 2, 3, 4, 5, 6, 8, 9})
+# mode_requirements.cpp `mode_req_manual_control`: manual 1, altitude 2, position 3, acro 5,
+# stabilized 7 cannot run without RC, which the emulated vehicle never has.
+_PX4_NEEDS_RC = frozenset({1, 2, 3, 5, 7})
 # src/modules/commander/failsafe/failsafe.cpp `fromOffboardLossActParam` (COM_OBL_RC_ACT): 0 Position,
 # 1 Altitude, 2 Stabilized, 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm. Position, Altitude and
 # Stabilized need manual control; framework.cpp `getSelectedAction` falls through to Hold when the mode
@@ -67,7 +90,8 @@ GUIDED_EXPIRED = "guided velocity expired: stop"
 @dataclass(frozen=True)
 class RulesState:
     """What the rules remember about one vehicle. `takeoff_up_m` is the take-off height above home
-    while a take-off runs; `setpoint_expired` is ArduPilot's GUIDED target having timed out."""
+    while a take-off runs (PX4, disarmed in Takeoff mode: the one that starts on arming);
+    `setpoint_expired` is ArduPilot's GUIDED target having timed out."""
 
     flavour: Flavour
     custom_mode: int
@@ -146,46 +170,131 @@ def setpoint_recent(state: RulesState, now_s: float, params: Mapping[str, float]
 
 
 def offboard_accepted(state: RulesState, now_s: float, params: Mapping[str, float]) -> bool:
-    """PX4: OFFBOARD may be entered while the offboard signal is there; one setpoint is enough (the
-    user guide's "stream for a second" is advice to the companion, not a check of the code).
+    """PX4: OFFBOARD can run while the offboard signal is there; one setpoint is enough (the user
+    guide's "stream for a second" is advice to the companion, not a check of the code).
     ArduCopter/mode_guided.cpp `init`: GUIDED needs no setpoint."""
     return state.flavour is not Flavour.PX4 or setpoint_recent(state, now_s, params)
 
 
-def request_mode(state: RulesState, custom_mode: int, now_s: float, params: Mapping[str, float]) -> Outcome:
-    """DO_SET_MODE / SET_MODE: a mode the autopilot does not have is denied, PX4 refuses OFFBOARD
-    without a recent setpoint, and PX4's Takeoff mode selected armed on the ground starts a take-off
-    to MIS_TAKEOFF_ALT (src/modules/navigator/takeoff.cpp)."""
+def _px4_cannot_run(state: RulesState, custom_mode: int, now_s: float, params: Mapping[str, float]) -> str | None:
+    """Why PX4's HealthAndArmingChecks `canRun` / `canArm` fail for `custom_mode` (the failsafe flags
+    against ModeUtil/mode_requirements.cpp), or None."""
+    main_mode, _ = px4_main_sub(custom_mode)
+    mode = state.table.mode_of(custom_mode)
+    if main_mode in _PX4_NEEDS_RC:
+        return "no manual control input"
+    if mode is Mode.OFFBOARD and not offboard_accepted(state, now_s, params):
+        return "no recent setpoint"
+    if mode is Mode.MISSION:
+        return "no mission"
+    return None
+
+
+def _px4_requested_mode(base_mode: int, custom_mode: int) -> int | None | MavResult:
+    """Commander.cpp `handle_command` DO_SET_MODE (SET_MODE arrives there too, mavlink_receiver.cpp
+    `handle_message_set_mode`): the custom mode asked for, None when the request names no mode it
+    knows (accepted, nothing changes), TEMPORARILY_REJECTED for an auto sub-mode it does not have."""
+    if not base_mode & ModeFlag.CUSTOM_MODE_ENABLED:
+        # the base-mode flags: AUTO → mission, MANUAL_INPUT → position / stabilized / manual
+        if base_mode & ModeFlag.AUTO_ENABLED:
+            return px4_custom_mode(_PX4_AUTO, 4)
+        if base_mode & ModeFlag.MANUAL_INPUT_ENABLED:
+            return px4_custom_mode(3 if base_mode & ModeFlag.GUIDED_ENABLED else
+                                   7 if base_mode & ModeFlag.STABILIZE_ENABLED else 1)
+        return None
+    main_mode, sub_mode = px4_main_sub(custom_mode)
+    if main_mode not in _PX4_MAIN_MODES:
+        return None
+    if main_mode != _PX4_AUTO:
+        return px4_custom_mode(main_mode)
+    if sub_mode not in _PX4_AUTO_SUB_MODES:
+        return MavResult.TEMPORARILY_REJECTED
+    return px4_custom_mode(_PX4_AUTO, sub_mode or 4)
+
+
+def request_mode(state: RulesState, base_mode: int, custom_mode: int, now_s: float,
+                 params: Mapping[str, float]) -> Outcome:
+    """DO_SET_MODE / SET_MODE (param1 / base_mode, and the flavour's custom mode).
+
+    PX4 (`_px4_requested_mode`, then UserModeIntention.cpp `change`): disarmed, any mode it knows is
+    taken ("Always allow mode change while disarmed": OFFBOARD without setpoints too, its checks wait
+    for arming); armed, only a mode that can run (`_px4_cannot_run`), TEMPORARILY_REJECTED otherwise.
+    Takeoff mode entered armed starts a take-off to MIS_TAKEOFF_ALT (navigator/takeoff.cpp; in the air
+    it climbs to that height, or is done at once when already higher).
+    ArduPilot (GCS_Common.cpp `_set_mode_common` → ArduCopter/mode.cpp `Copter::set_mode`): DENIED
+    without MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, FAILED for a mode number it does not have and for Auto
+    with an empty mission (mode_auto.cpp `init` wants more than the home item)."""
     table = state.table
-    if custom_mode not in table.modes and (custom_mode & ~table.sub_mode_mask) not in table.modes:
-        return Outcome(state, MavResult.DENIED)
-    mode = table.mode_of(custom_mode)
-    if mode is Mode.OFFBOARD and state.mode is not Mode.OFFBOARD and not offboard_accepted(state, now_s, params):
-        return Outcome(state, MavResult.DENIED, ("OFFBOARD refused: no recent setpoint",))
+    if state.flavour is Flavour.PX4:
+        requested = _px4_requested_mode(base_mode, custom_mode)
+        if requested is None:
+            return Outcome(state, MavResult.ACCEPTED)
+        if isinstance(requested, MavResult):
+            return Outcome(state, requested, ("unsupported auto mode",))
+        custom_mode = requested
+        reason = _px4_cannot_run(state, custom_mode, now_s, params) if state.armed else None
+        if reason is not None and custom_mode != state.custom_mode:
+            return Outcome(state, MavResult.TEMPORARILY_REJECTED, (f"{table.mode_of(custom_mode).value} refused: {reason}",))
+    else:
+        if not base_mode & ModeFlag.CUSTOM_MODE_ENABLED:
+            return Outcome(state, MavResult.DENIED)
+        if custom_mode not in table.modes or custom_mode == _ARDUPILOT_AUTO:
+            return Outcome(state, MavResult.FAILED)
     outcome = _enter(state, custom_mode, "commanded")
-    if mode is Mode.TAKEOFF and state.armed and not state.airborne:
-        outcome = dataclasses.replace(outcome, state=dataclasses.replace(outcome.state,
-                                                                         takeoff_up_m=params["MIS_TAKEOFF_ALT"]))
+    if state.flavour is Flavour.PX4 and outcome.state.mode is Mode.TAKEOFF and state.armed:
+        outcome = dataclasses.replace(outcome, state=_px4_start_takeoff(outcome.state, params))
     return outcome
 
 
-def arm(state: RulesState, now_s: float) -> Outcome:
-    """COMPONENT_ARM_DISARM param1 = 1: PX4 refuses in modes that prevent arming; ArduPilot arms only
-    in modes that allow it (AP_Arming::arm → MAV_RESULT_FAILED otherwise)."""
+def _px4_start_takeoff(state: RulesState, params: Mapping[str, float]) -> RulesState:
+    """Navigator's Takeoff mode runs armed (navigator_main.cpp runs no mode while disarmed): to the
+    NAV_TAKEOFF height if one is pending, else MIS_TAKEOFF_ALT."""
+    height_m = state.takeoff_up_m if state.takeoff_up_m is not None else params["MIS_TAKEOFF_ALT"]
+    return dataclasses.replace(state, takeoff_up_m=float(height_m))
+
+
+def arm_disarm(state: RulesState, p: tuple[float, ...], now_s: float, params: Mapping[str, float]) -> Outcome:
+    """COMPONENT_ARM_DISARM: param1 1 arms, 0 disarms (param2 the force magic). Any other param1: PX4
+    (Commander.cpp) logs "Unsupported ARM_DISARM param" and sends no acknowledgement (result None);
+    ArduPilot (GCS_Common.cpp `handle_command_component_arm_disarm`) answers UNSUPPORTED."""
+    action = round(p[0]) if state.flavour is Flavour.PX4 and math.isfinite(p[0]) else p[0]
+    if action == 1:
+        return arm(state, now_s, params)
+    if action == 0:
+        return disarm(state, p[1])
+    return Outcome(state, None if state.flavour is Flavour.PX4 else MavResult.UNSUPPORTED)
+
+
+def arm(state: RulesState, now_s: float, params: Mapping[str, float]) -> Outcome:
+    """Arming; already armed is ACCEPTED on both. PX4 (Commander.cpp `arm` → HealthAndArmingChecks
+    `canArm` for the current mode; a MAVLink request runs the checks even with the force magic):
+    refused with TEMPORARILY_REJECTED in a mode that prevents arming or cannot run (`_px4_cannot_run`);
+    armed in Takeoff mode, the take-off starts. ArduPilot (AP_Arming_Copter.cpp `arm_checks`: "Mode not
+    armable"): FAILED unless the mode allows arming."""
     if state.armed:
         return Outcome(state, MavResult.ACCEPTED)
-    if state.flavour is Flavour.ARDUPILOT and state.custom_mode not in _ARDUPILOT_ARMABLE_MODES:
-        return Outcome(state, MavResult.FAILED)
-    if state.flavour is Flavour.PX4 and state.mode in _PX4_NOT_ARMABLE:
-        return Outcome(state, MavResult.DENIED)
-    return Outcome(dataclasses.replace(state, armed=True, armed_s=now_s), MavResult.ACCEPTED, ("armed",))
+    if state.flavour is Flavour.ARDUPILOT:
+        if state.custom_mode not in _ARDUPILOT_ARMABLE_MODES:
+            return Outcome(state, MavResult.FAILED, ("arming refused: mode not armable",))
+    else:
+        reason = ("mode prevents arming" if state.mode in _PX4_NOT_ARMABLE or state.custom_mode == _PX4_FOLLOW_TARGET
+                  else _px4_cannot_run(state, state.custom_mode, now_s, params))
+        if reason is not None:
+            return Outcome(state, MavResult.TEMPORARILY_REJECTED, (f"arming refused: {reason}",))
+    armed = dataclasses.replace(state, armed=True, armed_s=now_s)
+    if state.flavour is Flavour.PX4 and state.mode is Mode.TAKEOFF:
+        armed = _px4_start_takeoff(armed, params)
+    return Outcome(armed, MavResult.ACCEPTED, ("armed",))
 
 
 def disarm(state: RulesState, magic: float, why: str = "commanded") -> Outcome:
-    """COMPONENT_ARM_DISARM param1 = 0: refused in the air unless param2 is the force magic (PX4
-    Commander::disarm "Disarming denied! Not landed"; ArduCopter AP_Arming_Copter::disarm)."""
-    if state.airborne and int(magic) != ARM_MAGIC_FORCE:
-        return Outcome(state, MavResult.DENIED)
+    """Disarming; already disarmed is ACCEPTED on both. In the air it needs param2 = the force magic:
+    PX4 Commander.cpp `disarm` ("Disarming denied: not landed") → TEMPORARILY_REJECTED; ArduCopter
+    AP_Arming_Copter.cpp `disarm` ("do not allow disarm via mavlink if we think we are flying") →
+    FAILED."""
+    if state.armed and state.airborne and int(magic) != ARM_MAGIC_FORCE:
+        result = MavResult.TEMPORARILY_REJECTED if state.flavour is Flavour.PX4 else MavResult.FAILED
+        return Outcome(state, result, ("disarm refused: not landed",))
     return _disarmed(state, why)
 
 
@@ -197,27 +306,25 @@ def _disarmed(state: RulesState, why: str) -> Outcome:
 
 
 def takeoff(state: RulesState, params7: tuple[float, ...], home_amsl_m: float, params: Mapping[str, float]) -> Outcome:
-    """NAV_TAKEOFF. PX4 (Commander.cpp, navigator/takeoff.cpp): switches to Takeoff mode; param7 is the
-    altitude AMSL, NaN meaning MIS_TAKEOFF_ALT above home. ArduPilot (GCS_Mavlink.cpp
-    handle_MAV_CMD_NAV_TAKEOFF → mode.cpp `do_user_takeoff`): armed, on the ground, in a mode with user
-    take-off (GUIDED, Loiter, PosHold; AltHold and Sport when param3 lets the pilot navigate), param7
-    the height above home, which must be above the vehicle; MAV_RESULT_FAILED otherwise."""
+    """NAV_TAKEOFF. PX4 (Commander.cpp `handle_command` → UserModeIntention `change` to Takeoff, which
+    can always run here, so ACCEPTED armed or not, on the ground or in the air): Takeoff mode, param7
+    the altitude AMSL, NaN meaning MIS_TAKEOFF_ALT above home; disarmed, the take-off waits for arming
+    (`_px4_start_takeoff`). ArduPilot (GCS_Mavlink.cpp `handle_MAV_CMD_NAV_TAKEOFF` → mode.cpp
+    `do_user_takeoff`): armed, on the ground (land_complete), in a mode with user take-off (GUIDED,
+    Loiter, PosHold; AltHold, Sport, FlowHold when param3 lets the pilot navigate), param7 the height
+    above home, which must be above the vehicle; MAV_RESULT_FAILED otherwise."""
     p7 = params7[6]
     if state.flavour is Flavour.PX4:
-        if not state.armed:
-            return Outcome(state, MavResult.DENIED)
-        if state.airborne:
-            return Outcome(state, MavResult.FAILED)
         height_m = p7 - home_amsl_m if math.isfinite(p7) else params["MIS_TAKEOFF_ALT"]
         outcome = set_mode(state, Mode.TAKEOFF, "NAV_TAKEOFF")
-        state, events = outcome.state, outcome.events
-    else:
-        modes = _ARDUPILOT_TAKEOFF_MODES | (_ARDUPILOT_TAKEOFF_MODES_PILOT_NAVIGATES if params7[2] != 0 else set())
-        if not state.armed or state.airborne or state.custom_mode not in modes or not (math.isfinite(p7) and p7 > 0):
-            return Outcome(state, MavResult.FAILED)
-        height_m, events = p7, ()
-    return Outcome(dataclasses.replace(state, takeoff_up_m=float(height_m)), MavResult.ACCEPTED,
-                   (*events, f"take-off to {height_m:.2f} m"))
+        pending = dataclasses.replace(outcome.state, takeoff_up_m=float(height_m))
+        if not state.armed:
+            return Outcome(pending, MavResult.ACCEPTED, (*outcome.events, f"take-off to {height_m:.2f} m on arming"))
+        return Outcome(pending, MavResult.ACCEPTED, (*outcome.events, f"take-off to {height_m:.2f} m"))
+    modes = _ARDUPILOT_TAKEOFF_MODES | (_ARDUPILOT_TAKEOFF_MODES_PILOT_NAVIGATES if params7[2] != 0 else set())
+    if not state.armed or state.airborne or state.custom_mode not in modes or not (math.isfinite(p7) and p7 > 0):
+        return Outcome(state, MavResult.FAILED, ("take-off refused",))
+    return Outcome(dataclasses.replace(state, takeoff_up_m=float(p7)), MavResult.ACCEPTED, (f"take-off to {p7:.2f} m",))
 
 
 def accepts_setpoints(state: RulesState) -> bool:
@@ -257,7 +364,7 @@ def supervise(state: RulesState, now_s: float, up_m: float, climb_m_s: float, pa
             # replaced by zero (the vehicle stops and holds, still in GUIDED).
             state = dataclasses.replace(state, setpoint_expired=True)
             events.append(GUIDED_EXPIRED)
-    if state.takeoff_up_m is not None and up_m >= state.takeoff_up_m - TAKEOFF_REACHED_M:
+    if state.armed and state.takeoff_up_m is not None and up_m >= state.takeoff_up_m - TAKEOFF_REACHED_M:
         # PX4 navigator/takeoff.cpp: the take-off item done, the vehicle loiters (Auto Loiter = Hold);
         # ArduPilot's GUIDED take-off hands over to position control, still GUIDED.
         custom_mode = state.table.custom_mode_for(Mode.HOLD) if state.flavour is Flavour.PX4 else state.custom_mode

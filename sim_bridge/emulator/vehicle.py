@@ -111,8 +111,8 @@ class VehicleEmulator:
         position = self.state.local_position_enu_m()
         for text in outcome.events:
             self.events.append((now_s, text))
-            if text == rules.TAKEOFF_COMPLETE:
-                self._hold_enu_m = np.array([position[0], position[1], before.takeoff_up_m])
+            if text == rules.TAKEOFF_COMPLETE:   # holds there, or where it is when it was already higher
+                self._hold_enu_m = np.array([position[0], position[1], max(position[2], before.takeoff_up_m)])
             elif text == rules.GUIDED_EXPIRED or text == "armed":
                 self._hold_enu_m = position
             elif text.startswith("mode ") and (after.mode is not before.mode or after.mode is Mode.HOLD):

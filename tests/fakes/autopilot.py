@@ -85,7 +85,7 @@ class _Vehicle:
         for text in outcome.events:
             self.events.append((self.t_s, text))
             if text == rules.TAKEOFF_COMPLETE:
-                self.position_enu_m[2] = before.takeoff_up_m
+                self.position_enu_m[2] = max(self.position_enu_m[2], before.takeoff_up_m)
         return outcome.result
 
     def set_mode(self, mode: Mode, why: str) -> None:
@@ -93,14 +93,15 @@ class _Vehicle:
 
     # -- inputs --------------------------------------------------------------------------------------
 
-    def command(self, cmd: CommandLong) -> MavResult:
+    def command(self, cmd: CommandLong) -> MavResult | None:
+        """The autopilot's answer, None for none (PX4's to an arm/disarm param1 it does not know)."""
         p = cmd.params
         if cmd.command == MavCmd.COMPONENT_ARM_DISARM:
-            outcome = rules.arm(self.rules, self.t_s) if p[0] == 1.0 else rules.disarm(self.rules, p[1])
+            outcome = rules.arm_disarm(self.rules, p, self.t_s, self.parameters)
         elif cmd.command == MavCmd.NAV_TAKEOFF:
             outcome = rules.takeoff(self.rules, p, _HOME_AMSL_M, self.parameters)
         elif cmd.command == MavCmd.DO_SET_MODE:
-            outcome = rules.request_mode(self.rules, self.table.custom_mode_from_params(*p[:3]), self.t_s,
+            outcome = rules.request_mode(self.rules, int(p[0]), self.table.custom_mode_from_params(*p[:3]), self.t_s,
                                          self.parameters)
         else:
             return MavResult.UNSUPPORTED
@@ -139,7 +140,7 @@ class _Vehicle:
                            rules.disarm_deadline_s(state, self.parameters)):
             if deadline_s is not None:
                 candidates.append(deadline_s)
-        if state.takeoff_up_m is not None:
+        if state.takeoff_up_m is not None and velocity[2] > 0:   # a take-off pending on arming does not climb
             candidates.append(self.t_s + max(0.0, state.takeoff_up_m - self.position_enu_m[2]) / velocity[2])
         if velocity[2] < 0:
             candidates.append(self.t_s + self.position_enu_m[2] / -velocity[2])
@@ -284,7 +285,9 @@ class FakeAutopilot:
         if self._link_dropped:
             raise AutopilotCommandError(f"{name}: no acknowledgement")
         result = self._vehicle.command(command)
-        self.commands.append(RecordedCommand(now_s, name, argument, MavResult(result).name))
+        self.commands.append(RecordedCommand(now_s, name, argument, "none" if result is None else MavResult(result).name))
+        if result is None:
+            raise AutopilotCommandError(f"{name}: no acknowledgement")
         if result != MavResult.ACCEPTED:
             raise AutopilotCommandError(f"{name} refused: {MavResult(result).name}")
         self._sync()
