@@ -326,6 +326,25 @@ def test_offboard_refused_without_setpoint_stream(name):
 
 
 @pytest.mark.parametrize("name", BACKENDS)
+def test_a_temporarily_rejected_arm_is_a_command_error_and_the_retry_arms(name):
+    """PX4 answers arming in Land with TEMPORARILY_REJECTED ("try later"): the link raises, which the
+    supervisor takes as a failed ARM to retry after its delay, and the retry goes through the same link."""
+    async def scenario():
+        async with backend(name) as h:
+            await connected(h)
+            h.external_mode(Mode.LAND)
+            await wait_until(lambda: h.link.status().mode is Mode.LAND, 3.0, "land")
+            with pytest.raises(AutopilotCommandError, match="refused"):
+                await h.link.arm()
+            assert not h.link.status().armed
+            h.external_mode(Mode.HOLD)
+            await wait_until(lambda: h.link.status().mode is Mode.HOLD, 3.0, "hold")
+            await h.link.arm()
+            assert h.link.status().armed
+    run(scenario())
+
+
+@pytest.mark.parametrize("name", BACKENDS)
 def test_commands_refused_while_link_down(name):
     async def scenario():
         async with backend(name, start_cut=True) as h:
