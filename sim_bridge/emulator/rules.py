@@ -63,7 +63,8 @@ _PX4_FOLLOW_TARGET = px4_custom_mode(4, 8)
 # Commander.cpp `handle_command` DO_SET_MODE: the main modes it maps to a navigation state (manual 1,
 # altitude 2, position 3, auto 4, acro 5, offboard 6, stabilized 7; any other changes nothing and is
 # accepted), and the auto sub-modes (0 = mission; ready 1, the old RTGS 7 and VTOL take-off 10 are
-# "Unsupported auto mode"; external 11-18 need a registered external mode, which the emulator never has).
+# "Unsupported auto mode"; the external modes 11-18 of ROS 2 mode executors are refused the same way
+# here, since the emulator has none, where PX4 would take one as the intention while disarmed).
 _PX4_MAIN_MODES = frozenset(range(1, 8))
 _PX4_AUTO = 4
 _PX4_AUTO_SUB_MODES = frozenset({0, 2, 3, 4, 5, 6, 8, 9})
