@@ -120,7 +120,7 @@ def test_px4_offboard_loss_after_com_of_loss_t_takes_com_obl_rc_act(action, mode
 
 def test_px4_offboard_loss_disarm_action_and_no_failsafe_when_disarmed():
     lost = rules.supervise(_px4_offboard(), 11.0, 2.0, 0.0, params(Flavour.PX4, COM_OBL_RC_ACT=7))
-    assert not lost.state.armed and lost.events == (f"disarmed ({rules.OFFBOARD_LOST})",)
+    assert not lost.state.armed and lost.events[0] == f"disarmed ({rules.OFFBOARD_LOST})"
     idle = px4(Mode.OFFBOARD, last_setpoint_s=0.0)
     assert rules.supervise(idle, 50.0, 0.0, 0.0, params(Flavour.PX4)).state.mode is Mode.OFFBOARD
     assert rules.failsafe_deadline_s(idle, params(Flavour.PX4)) is None
@@ -279,12 +279,30 @@ def test_px4_auto_disarm_after_landing_and_before_take_off():
     landed = px4(Mode.LAND, armed=True, touchdown_s=5.0)
     assert rules.disarm_deadline_s(landed, p) == 7.0
     assert rules.supervise(landed, 6.99, 0.0, 0.0, p).state.armed
-    assert rules.supervise(landed, 7.0, 0.0, 0.0, p).events == ("disarmed (landed)",)
+    disarmed = rules.supervise(landed, 7.0, 0.0, 0.0, p)
+    assert disarmed.events == ("disarmed (landed)", "mode land -> hold (after disarming)")   # armable again
     idle = px4(armed=True, armed_s=1.0)
     assert rules.supervise(idle, 10.99, 0.0, 0.0, p).state.armed
     assert rules.supervise(idle, 11.0, 0.0, 0.0, p).events == ("disarmed (no take-off)",)
     assert rules.disarm_deadline_s(idle, params(Flavour.PX4, COM_DISARM_PRFLT=-1.0)) is None
     assert rules.disarm_deadline_s(px4(armed=True, armed_s=1.0, takeoff_up_m=2.5), p) is None
+
+
+def test_px4_returns_to_the_last_intended_armable_mode_on_disarming():
+    p = params(Flavour.PX4)
+    streaming = rules.setpoint(px4(armed=True, airborne=True), 1.0)
+    offboard = request(streaming, PX4.custom_mode_for(Mode.OFFBOARD), 1.5, p).state
+    lost = rules.supervise(offboard, 10.0, 2.0, 0.0, p).state                     # failsafe Hold: no intention
+    landing = rules.set_mode(lost, Mode.LAND, "NAV_LAND").state                    # prevents arming: not kept
+    landed = dataclasses.replace(landing, airborne=False)
+    back = rules.disarm(landed, 0.0)
+    assert back.state.mode is Mode.OFFBOARD and back.events[-1] == "mode land -> offboard (after disarming)"
+    climbed = rules.supervise(rules.takeoff(px4(armed=True), takeoff_params(NAN), HOME_AMSL_M, p).state,
+                              1.0, 2.5, 0.0, p).state                               # take-off done: Hold intended
+    assert rules.disarm(dataclasses.replace(rules.set_mode(climbed, Mode.LAND, "x").state, airborne=False),
+                        0.0).state.mode is Mode.HOLD
+    ap = dataclasses.replace(ardupilot(9, armed=True), airborne=False)
+    assert rules.disarm(ap, 0.0).state.custom_mode == 9                             # ArduPilot stays in Land
 
 
 def test_ardupilot_auto_disarm_land_detector_in_land_disarm_delay_otherwise():

@@ -224,7 +224,11 @@ def test_arm_takeoff_land_disarm(flavour):
     assert up_m(client) == pytest.approx(0.0, abs=1e-9)
     assert not emulator.armed and emulator.landed_state() is LandedState.ON_GROUND
     texts = [text for _, text in emulator.events]
-    assert texts[-2:] == ["touchdown", "disarmed (landed)"]
+    landed = ["touchdown", "disarmed (landed)"]
+    if flavour is Flavour.PX4:                                                  # back to Hold, armable again
+        assert texts[-3:] == [*landed, "mode land -> hold (after disarming)"]
+    else:
+        assert texts[-2:] == landed and emulator.mode is Mode.LAND
 
 
 def test_px4_takeoff_waits_for_arming_and_ardupilot_takeoff_needs_arming_and_guided():

@@ -92,7 +92,8 @@ GUIDED_EXPIRED = "guided velocity expired: stop"
 class RulesState:
     """What the rules remember about one vehicle. `takeoff_up_m` is the take-off height above home
     while a take-off runs (PX4, disarmed in Takeoff mode: the one that starts on arming);
-    `setpoint_expired` is ArduPilot's GUIDED target having timed out."""
+    `setpoint_expired` is ArduPilot's GUIDED target having timed out; `custom_mode_after_disarm` is
+    where PX4 returns on disarming (None: the vehicle keeps its mode, ArduPilot)."""
 
     flavour: Flavour
     custom_mode: int
@@ -103,6 +104,7 @@ class RulesState:
     takeoff_up_m: float | None = None
     last_setpoint_s: float = -math.inf
     setpoint_expired: bool = False
+    custom_mode_after_disarm: int | None = None
 
     @property
     def table(self) -> FlavourTable:
@@ -124,7 +126,8 @@ class Outcome:
 
 
 def boot(flavour: Flavour) -> RulesState:
-    return RulesState(flavour, _BOOT_CUSTOM_MODE[flavour])
+    custom_mode = _BOOT_CUSTOM_MODE[flavour]
+    return RulesState(flavour, custom_mode, custom_mode_after_disarm=custom_mode if flavour is Flavour.PX4 else None)
 
 
 def offboard_loss_s(state: RulesState, params: Mapping[str, float]) -> float:
@@ -145,12 +148,25 @@ def land_speed_m_s(flavour: Flavour, params: Mapping[str, float]) -> float:
     return params["MPC_LAND_SPEED"] if flavour is Flavour.PX4 else params["LAND_SPEED"] / 100.0
 
 
-def set_mode(state: RulesState, mode: Mode, why: str) -> Outcome:
-    """Enter `mode` without checks (a pilot's switch, or a failsafe)."""
-    return _enter(state, state.table.custom_mode_for(mode), why)
+def set_mode(state: RulesState, mode: Mode, why: str, *, intended: bool = True) -> Outcome:
+    """Enter `mode` without checks: a pilot's switch or a command (`intended`), or a failsafe."""
+    return _enter(state, state.table.custom_mode_for(mode), why, intended)
 
 
-def _enter(state: RulesState, custom_mode: int, why: str) -> Outcome:
+def _px4_prevents_arming(state: RulesState) -> bool:
+    return state.mode in _PX4_NOT_ARMABLE or state.custom_mode == _PX4_FOLLOW_TARGET
+
+
+def _remember_intention(state: RulesState) -> RulesState:
+    """PX4 UserModeIntention.cpp `change`: a mode asked for (RC or MAVLink) that neither prevents arming
+    nor is Takeoff is where `onDisarm` returns the vehicle to (so it can be armed again after a landing).
+    A failsafe's mode is not an intention."""
+    if state.flavour is not Flavour.PX4 or _px4_prevents_arming(state) or state.mode is Mode.TAKEOFF:
+        return state
+    return dataclasses.replace(state, custom_mode_after_disarm=state.custom_mode)
+
+
+def _enter(state: RulesState, custom_mode: int, why: str, intended: bool = True) -> Outcome:
     previous, mode = state.mode, state.table.mode_of(custom_mode)
     takeoff_up_m = state.takeoff_up_m
     # A take-off ends when its mode is left: PX4's Takeoff mode, or ArduPilot's GUIDED take-off.
@@ -160,6 +176,8 @@ def _enter(state: RulesState, custom_mode: int, why: str) -> Outcome:
     if state.flavour is Flavour.ARDUPILOT and mode is Mode.OFFBOARD and previous is not Mode.OFFBOARD:
         # ArduCopter/mode_guided.cpp `init`: GUIDED starts holding the current position; no target yet.
         new = dataclasses.replace(new, last_setpoint_s=-math.inf, setpoint_expired=False)
+    if intended:
+        new = _remember_intention(new)
     return Outcome(new, MavResult.ACCEPTED, (f"mode {previous.value} -> {mode.value} ({why})",))
 
 
@@ -278,7 +296,7 @@ def arm(state: RulesState, now_s: float, params: Mapping[str, float]) -> Outcome
         if state.custom_mode not in _ARDUPILOT_ARMABLE_MODES:
             return Outcome(state, MavResult.FAILED, ("arming refused: mode not armable",))
     else:
-        reason = ("mode prevents arming" if state.mode in _PX4_NOT_ARMABLE or state.custom_mode == _PX4_FOLLOW_TARGET
+        reason = ("mode prevents arming" if _px4_prevents_arming(state)
                   else _px4_cannot_run(state, state.custom_mode, now_s, params))
         if reason is not None:
             return Outcome(state, MavResult.TEMPORARILY_REJECTED, (f"arming refused: {reason}",))
@@ -300,10 +318,17 @@ def disarm(state: RulesState, magic: float, why: str = "commanded") -> Outcome:
 
 
 def _disarmed(state: RulesState, why: str) -> Outcome:
+    """Motors off; PX4 (Commander.cpp `disarm` → UserModeIntention `onDisarm`) goes back to the last
+    intended mode that allows arming, e.g. from Land to Hold or Offboard."""
     if not state.armed:
         return Outcome(state, MavResult.ACCEPTED)
-    return Outcome(dataclasses.replace(state, armed=False, takeoff_up_m=None, touchdown_s=None),
-                   MavResult.ACCEPTED, (f"disarmed ({why})",))
+    disarmed = dataclasses.replace(state, armed=False, takeoff_up_m=None, touchdown_s=None)
+    events: tuple[str, ...] = (f"disarmed ({why})",)
+    after = state.custom_mode_after_disarm
+    if after is not None and after != state.custom_mode:
+        back = _enter(disarmed, after, "after disarming", intended=False)
+        disarmed, events = back.state, events + back.events
+    return Outcome(disarmed, MavResult.ACCEPTED, events)
 
 
 def takeoff(state: RulesState, params7: tuple[float, ...], home_amsl_m: float, params: Mapping[str, float]) -> Outcome:
@@ -368,8 +393,9 @@ def supervise(state: RulesState, now_s: float, up_m: float, climb_m_s: float, pa
     if state.armed and state.takeoff_up_m is not None and up_m >= state.takeoff_up_m - TAKEOFF_REACHED_M:
         # PX4 navigator/takeoff.cpp: the take-off item done, the vehicle loiters (Auto Loiter = Hold);
         # ArduPilot's GUIDED take-off hands over to position control, still GUIDED.
+        # Commander.cpp `checkForMissionUpdate` makes that Hold the user's intention.
         custom_mode = state.table.custom_mode_for(Mode.HOLD) if state.flavour is Flavour.PX4 else state.custom_mode
-        state = dataclasses.replace(state, takeoff_up_m=None, custom_mode=custom_mode)
+        state = _remember_intention(dataclasses.replace(state, takeoff_up_m=None, custom_mode=custom_mode))
         events.append(TAKEOFF_COMPLETE)
     if (state.armed and state.airborne and up_m <= GROUND_UP_M and climb_m_s > -TOUCHDOWN_SINK_M_S
             and state.mode in (Mode.LAND, Mode.RTL)):
@@ -384,7 +410,7 @@ def _px4_offboard_loss(state: RulesState, params: Mapping[str, float]) -> Outcom
     action = int(params["COM_OBL_RC_ACT"])
     if action in _PX4_OFFBOARD_LOSS_MOTORS_OFF:
         return _disarmed(state, OFFBOARD_LOST)
-    return set_mode(state, _PX4_OFFBOARD_LOSS_MODE.get(action, Mode.HOLD), OFFBOARD_LOST)
+    return set_mode(state, _PX4_OFFBOARD_LOSS_MODE.get(action, Mode.HOLD), OFFBOARD_LOST, intended=False)
 
 
 def disarm_deadline_s(state: RulesState, params: Mapping[str, float]) -> float | None:
