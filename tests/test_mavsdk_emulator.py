@@ -56,7 +56,7 @@ def test_mavsdk_connects_arms_takes_off_flies_offboard_and_lands(flavour, autopi
             assert await telemetry.in_air()
 
             await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 90.0))
-            await asyncio.sleep(1.2)                      # PX4 wants the stream for more than a second
+            await asyncio.sleep(1.2)                      # the pre-stream the PX4 guide advises (one setpoint would do)
             await offboard.start()
             await poll(telemetry.flight_mode, lambda m: m.name == "OFFBOARD", 3.0, "offboard mode")
             start = await telemetry.position_velocity_ned()
@@ -75,7 +75,10 @@ def test_mavsdk_connects_arms_takes_off_flies_offboard_and_lands(flavour, autopi
             snapshot = thread.snapshot()
             assert not snapshot.armed and snapshot.position_enu_m[2] < 0.05
             texts = [text for _, text in snapshot.events]
-            assert "take-off complete" in texts and texts[-2:] == ["touchdown", "disarmed (landed)"]
+            landed = ["touchdown", "disarmed (landed)"]
+            if flavour is Flavour.PX4:                   # back to the Hold that offboard.stop() asked for
+                landed.append("mode land -> hold (after disarming)")
+            assert "take-off complete" in texts and texts[-len(landed):] == landed
 
     with emulator_thread(flavour, port) as thread:
         asyncio.run(scenario(thread))
