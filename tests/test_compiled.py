@@ -5,14 +5,22 @@ import math
 
 import numpy as np
 import pytest
-from scipy.optimize import linear_sum_assignment
 
 from pacnav_onboard.core import scan_obstacles
 from pacnav_onboard.core.planning import avoidance, command, navigation, path_metrics, target_selection
-from pacnav_onboard.core.tracking import tracker
+from pacnav_onboard.core.tracking import (association, columns, gating, initiation, kalman, linalg, maintenance,
+                                          measurement, tracker)
+from pacnav_onboard.core.tracking.columns import TrackColumns
 from pacnav_onboard.core.messages import DetectionFrame
 from pacnav_onboard.config.settings import TrackerSettings
 from sim_bridge import metrics, sensors, vehicles
+from tests.test_tracking_association import reference_assignment, tracker_assignment
+from tests.test_tracking_gating import chi2_quantile_3, reference_d2_logdet, reference_gate
+from tests.test_tracking_initiation import reference_births, reference_new_tracks
+from tests.test_tracking_kalman import random_spd, reference_predict, reference_predict_positions, reference_update
+from tests.test_tracking_linalg import reference_cholesky, reference_sandwich
+from tests.test_tracking_maintenance import reference_record_hits, reference_stale_duplicates, reference_survivors
+from tests.test_tracking_measurement import reference_to_local_enu
 
 
 def points(rng, n, spread=4.0, nan_share=0.1):
@@ -140,9 +148,7 @@ def similarity_args(rng):
     return units, valid
 
 
-def random_spd(rng, n, dim, scale):
-    a = rng.normal(0.0, 1.0, (n, dim, dim))
-    return scale * (a @ np.swapaxes(a, 1, 2) / dim + 0.1 * np.eye(dim))
+# ---------------------------------------------------------------------- the tracker's kernels
 
 
 class TrackerScene:
@@ -153,24 +159,23 @@ class TrackerScene:
     Seen from an observer that is moved and turned, so that the frame transform is exercised too."""
 
     SETTINGS = TrackerSettings(confirm_window=3)
-    GATE_D2 = tracker.Tracker(SETTINGS)._gate_d2
+    GATE_D2 = gating.gate_threshold(SETTINGS.gate_probability)
+    T_S, NEXT_ID, DELETE_AFTER_S, ACCEL_VAR = 10.0, 7, 1.0, 1.0
 
     def __init__(self, rng):
         s, n_t = self.SETTINGS, int(rng.choice([0, 1, 3, 6]))
-        self.x = np.column_stack([rng.normal(0.0, 1.5, (n_t, 3)), rng.normal(0.0, 1.0, (n_t, 3))])
-        self.P = random_spd(rng, n_t, 6, 0.05)
+        x = np.column_stack([rng.normal(0.0, 1.5, (n_t, 3)), rng.normal(0.0, 1.0, (n_t, 3))])
+        P = random_spd(rng, n_t, 6, 0.05)
         if n_t and rng.random() < 0.1:
-            (self.x if rng.random() < 0.5 else self.P)[rng.integers(n_t)] = np.nan
-        self.track_id = np.arange(1, n_t + 1, dtype=np.int64)
-        self.last_update_s = rng.uniform(9.0, 10.0, n_t)
-        self.identity = rng.choice([-1, -1, 1, 2], n_t)
-        self.hits = rng.random((n_t, s.confirm_window)) < 0.6
-        self.frames_seen = rng.integers(1, 5, n_t)
-        self.is_confirmed = rng.random(n_t) < 0.5
+            (x if rng.random() < 0.5 else P)[rng.integers(n_t)] = np.nan
+        self.tracks = TrackColumns(np.arange(1, n_t + 1, dtype=np.int64), x, P, rng.uniform(9.0, 10.0, n_t),
+                                   rng.choice([-1, -1, 1, 2], n_t), rng.random((n_t, s.confirm_window)) < 0.6,
+                                   rng.integers(1, 5, n_t), rng.random(n_t) < 0.5)
+        self.x, self.P, self.identity = x, P, self.tracks.identity
 
         seen = np.flatnonzero(rng.random(n_t) < 0.7)
         clutter = int(rng.integers(0, 3)) if n_t else int(rng.integers(0, 4))
-        z_enu = np.vstack([self.x[seen, :3] + rng.normal(0.0, 0.1, (len(seen), 3)), rng.normal(0.0, 4.0, (clutter, 3))])
+        z_enu = np.vstack([x[seen, :3] + rng.normal(0.0, 0.1, (len(seen), 3)), rng.normal(0.0, 4.0, (clutter, 3))])
         ids = np.concatenate([np.where(rng.random(len(seen)) < 0.8, self.identity[seen], -1), np.full(clutter, -1)])
         if len(z_enu) and rng.random() < 0.5:   # one drone reported twice
             twice = rng.integers(len(z_enu))
@@ -183,32 +188,35 @@ class TrackerScene:
         position, yaw = rng.normal(0.0, 3.0, 3), float(rng.uniform(-np.pi, np.pi))
         c, s_ = np.cos(yaw), np.sin(yaw)
         rotation = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
-        frame = DetectionFrame(10.0, (z_enu - position) @ rotation, rotation.T @ cov @ rotation, ids)
-        self.frame = (frame.positions_flu_m, frame.covariances_m2, frame.identities, *position.tolist(), yaw,
-                      s.max_range_m, s.max_range_m**2, s.min_position_std_m**2)
+        frame = DetectionFrame(self.T_S, (z_enu - position) @ rotation, rotation.T @ cov @ rotation, ids)
+        self.detections = (frame.positions_flu_m, frame.covariances_m2, frame.identities)
+        self.pose = (*position.tolist(), yaw)
+        self.limits = (s.max_range_m, s.max_range_m**2, s.min_position_std_m**2)
+        self.frame = (*self.detections, *self.pose, *self.limits)
+        self.confirm_hits = int(rng.integers(1, 4))
+        self.speed_var = s.initial_speed_std_m_s**2
+        self.constants = (*self.limits, self.GATE_D2, self.confirm_hits, self.speed_var)
 
-        dt = float(rng.choice([0.0, 0.05, -0.1]))
-        self.model = (dt != 0.0, *tracker.Tracker(s)._model(dt))
-        self.prior = tracker._kf_predict(self.x, self.P, *self.model[1:]) if dt else (self.x, self.P)
-        self.z, self.R, self.ids, _ = tracker._accept_and_rotate(*self.frame)
-        self.allowed, self.cost = tracker._gate(*self.prior, self.z, self.R, self.identity, self.ids, self.GATE_D2)
-        self.answer = linear_sum_assignment(tracker._allowed_block(self.allowed, self.cost)[2])
-        self.assignment, ambiguous = tracker._sole_pairs(self.allowed)
-        if ambiguous:
-            self.assignment = tracker._solved_assignment(self.allowed, self.answer)
+        self.dt = float(rng.choice([0.0, 0.05, -0.1]))
+        self.model = (self.dt != 0.0, *kalman.constant_velocity_model(self.dt, self.ACCEL_VAR))
+        self.prior = kalman.predict(x, P, *self.model[1:]) if self.dt else (x, P)
+        self.z, self.R, self.ids, _ = measurement.to_local_enu(*self.frame)
+        self.allowed, self.cost = gating.gate(*self.prior, self.z, self.R, self.identity, self.ids, self.GATE_D2)
+        self.answer = association.solve(association.allowed_block(self.allowed, self.cost)[2])
+        self.assignment, self.problem = association.assign(self.allowed, self.cost, association.UNSOLVED)
+        if self.problem is not None:
+            self.assignment = association.assign(self.allowed, self.cost, self.answer)[0]
         # what `Tracker.process` passes `_process_frame`, first or (for ambiguous pairs) second
-        self.solved = self.answer if ambiguous and rng.random() < 0.5 else tracker._UNSOLVED
+        self.solved = self.answer if self.problem is not None and rng.random() < 0.5 else association.UNSOLVED
         self.updated = self.assignment >= 0
-        self.management = (10.0, 7, int(rng.integers(1, 4)), self.GATE_D2, s.initial_speed_std_m_s**2)
+        self.now_s = float(rng.choice([10.6, 11.2, np.nan, np.inf]))
 
     @property
-    def columns(self):
-        return (self.track_id, self.x, self.P, self.last_update_s, self.identity, self.hits, self.frames_seen,
-                self.is_confirmed)
+    def predicted_tracks(self):
+        return self.tracks._replace(x=self.prior[0], P=self.prior[1])
 
-    @property
-    def predicted_columns(self):
-        return (self.track_id, *self.prior, *self.columns[3:])
+    def management(self):
+        return self.T_S, self.NEXT_ID, self.confirm_hits, self.GATE_D2, self.speed_var
 
     def pair(self, rng):
         """A track and a detection of this scene, when it has both; else a detection and itself."""
@@ -244,11 +252,256 @@ def innovation_args(rng):
 
 
 def mahalanobis_args(rng):
-    return (*tracker._innovation(*innovation_args(rng)), TrackerScene.GATE_D2)
+    return (*kalman.innovation(*innovation_args(rng)), TrackerScene.GATE_D2)
 
 
-def tracker_kernel_args(make):
+def scene_args(make):
     return lambda rng: make(TrackerScene(rng))
+
+
+def update_args(s):
+    return (s.prior[0][s.updated], s.prior[1][s.updated], s.z[s.assignment[s.updated]], s.R[s.assignment[s.updated]])
+
+
+def births_args(s):
+    return s.z, s.R, s.ids, s.assignment, s.allowed, s.GATE_D2
+
+
+def new_tracks_args(s):
+    return s.z, s.R, s.ids, s.T_S, s.NEXT_ID, s.SETTINGS.confirm_window, s.confirm_hits, s.speed_var
+
+
+def confirmed_args(s):
+    return tuple(s.tracks), s.now_s, s.DELETE_AFTER_S, 0.3, s.T_S, s.ACCEL_VAR
+
+
+def update_and_maintain_args(s):
+    return (s.predicted_tracks, s.z, s.R, s.ids, s.assignment, s.allowed, *s.management())
+
+
+TRACKER_KERNELS = [
+    (tracker._process_frame, scene_args(lambda s: (s.detections, s.pose, tuple(s.tracks), *s.model, s.T_S, s.NEXT_ID,
+                                                   s.constants, s.solved))),
+    (tracker._update_and_maintain, scene_args(update_and_maintain_args)),
+    (tracker._confirmed, scene_args(confirmed_args)),
+    (tracker._without_timed_out, scene_args(lambda s: (tuple(s.tracks), s.now_s, s.DELETE_AFTER_S))),
+    (measurement.to_local_enu, scene_args(lambda s: s.frame)),
+    (kalman.predict, scene_args(lambda s: (s.x, s.P, *s.model[1:]))),
+    (kalman.update, scene_args(update_args)),
+    (kalman.innovation, innovation_args),
+    (kalman.predict_positions, scene_args(lambda s: (s.x, s.P, np.flatnonzero(s.tracks.is_confirmed), 0.3, 1.0))),
+    (gating.gate, scene_args(lambda s: (*s.prior, s.z, s.R, s.identity, s.ids, s.GATE_D2))),
+    (gating.mahalanobis, mahalanobis_args),
+    (gating.compatible, lambda rng: tuple(rng.integers(-1, 3, 2).tolist())),
+    (association.assign, scene_args(lambda s: (s.allowed, s.cost, s.solved))),
+    (association.sole_pairs, scene_args(lambda s: (s.allowed,))),
+    (association.allowed_block, scene_args(lambda s: (s.allowed, s.cost))),
+    (association.solved_assignment, scene_args(lambda s: (s.allowed, s.answer))),
+    (association.allowed_rows_columns, scene_args(lambda s: (s.allowed,))),
+    (initiation.births, scene_args(births_args)),
+    (initiation.new_tracks, scene_args(new_tracks_args)),
+    (maintenance.record_hits, scene_args(lambda s: (s.tracks.hits, s.tracks.frames_seen, s.tracks.is_confirmed,
+                                                    s.updated, s.confirm_hits))),
+    (maintenance.stale_duplicates, scene_args(lambda s: (s.identity, s.tracks.is_confirmed, s.updated))),
+    (maintenance.survivors, scene_args(lambda s: (s.x, s.P, ~s.updated, s.tracks.is_confirmed))),
+    (maintenance.timed_out, scene_args(lambda s: (s.tracks.last_update_s, s.now_s, s.DELETE_AFTER_S))),
+    (maintenance.without_timed_out, scene_args(lambda s: (s.tracks, s.now_s, s.DELETE_AFTER_S))),
+    (columns.select, scene_args(lambda s: (s.tracks, s.updated))),
+    (columns.concatenate, scene_args(lambda s: (s.tracks, s.tracks))),
+    (linalg.sandwich, sandwich_args),
+    (linalg.cholesky, lower_triangle),
+    (linalg.whiten, lambda rng: (linalg.cholesky(*lower_triangle(rng)), *rng.normal(0.0, 1.0, 3))),
+    (linalg.positive_definite, lower_triangle),
+]
+
+
+# Independent references for the tracker's kernels: `.py_func` shares every logic error of its kernel,
+# so each kernel is also compared, on the same scenes, with what the references in the component tests
+# (filterpy, NumPy, the closed-form chi-square, exhaustive assignment, direct statements of the rules)
+# give; the composed kernels with those references composed.
+
+
+def close(a, b) -> bool:
+    """Equal structure, and numbers equal to 1e-9 (NaN where NaN)."""
+    if isinstance(a, tuple) or a is None:
+        return (b is None) if a is None else isinstance(b, tuple) and len(a) == len(b) and all(map(close, a, b))
+    a, b = np.asarray(a), np.asarray(b)
+    if a.dtype == bool or b.dtype == bool:
+        return a.shape == b.shape and np.array_equal(a, b)
+    return a.shape == b.shape and np.allclose(a.astype(float), b.astype(float), rtol=1e-9, atol=1e-9, equal_nan=True)
+
+
+def reference_tracks_after(tracks, z, R, ids, assignment, allowed, t_s, next_id, confirm_hits, gate_d2, speed_var):
+    """Step 6 of the tracker from the references: the tracks (x, P predicted) after the frame, and the
+    counts (assigned, started, deleted, newly confirmed, births suppressed)."""
+    rows = np.flatnonzero(assignment >= 0)
+    x, P, last, identity = tracks.x.copy(), tracks.P.copy(), tracks.last_update_s.copy(), tracks.identity.copy()
+    x[rows], P[rows] = reference_update(x[rows], P[rows], z[assignment[rows]], R[assignment[rows]])
+    last[rows] = np.maximum(last[rows], t_s)
+    adopt = rows[(identity[rows] < 0) & (ids[assignment[rows]] >= 0)]
+    identity[adopt] = ids[assignment[adopt]]
+    updated = assignment >= 0
+    hits, seen, confirmed, newly, hopeless = reference_record_hits(tracks.hits, tracks.frames_seen, tracks.is_confirmed,
+                                                                   updated, confirm_hits)
+    born, suppressed = reference_births(z, R, ids, assignment, allowed, gate_d2)
+    new = reference_new_tracks(z[born], R[born], ids[born], t_s, next_id, tracks.hits.shape[1], confirm_hits, speed_var)
+    every = [np.concatenate(pair) for pair in zip((tracks.track_id, x, P, last, identity, hits, seen, confirmed), new)]
+    updated = np.concatenate([updated, np.ones(len(born), dtype=bool)])
+    hopeless = np.concatenate([hopeless, np.zeros(len(born), dtype=bool)])
+    newly += len(born) if confirm_hits <= 1 else 0
+    keep = reference_survivors(every[1], every[2], hopeless, reference_stale_duplicates(every[4], every[7], updated))
+    counts = (len(rows), len(born), int((~keep).sum()), newly, suppressed)
+    return tuple(column[keep] for column in every), counts
+
+
+def reference_frame(s):
+    """What a frame does to the scene's tracks, from the references: accepted detections and rejection
+    counts, the tracks after the frame and the counts."""
+    z, R, ids, rejected = reference_to_local_enu(*s.frame)
+    x, P = reference_predict(s.x, s.P, *s.model[1:]) if s.model[0] else (s.x, s.P)
+    allowed, cost = reference_gate(x, P, z, R, s.identity, ids, s.GATE_D2)
+    after = reference_tracks_after(s.tracks._replace(x=x, P=P), z, R, ids, reference_assignment(allowed, cost), allowed,
+                                   *s.management())
+    return (len(z), rejected), after
+
+
+def compiled_frame(s):
+    """The same from `_process_frame`, twice when it asks for the solver, as `Tracker.process` calls it."""
+    tracks = own_copies(s.tracks)
+    args = (s.detections, s.pose, tuple(tracks), *s.model, s.T_S, s.NEXT_ID, s.constants)
+    accepted, problem, (after, counts) = tracker._process_frame(*args, association.UNSOLVED)
+    if problem is not None:
+        accepted, _, (after, counts) = tracker._process_frame(*args, association.solve(problem))
+    return accepted, (tuple(tracks if after is None else after), counts)
+
+
+def reference_confirmed(s):
+    tracks, now = s.tracks, s.now_s
+    gone = (now - tracks.last_update_s > s.DELETE_AFTER_S) & np.isfinite(now)
+    rows = np.flatnonzero(tracks.is_confirmed & ~gone)
+    position, velocity, covariance, finite = reference_predict_positions(tracks.x, tracks.P, rows, 0.3, s.ACCEL_VAR)
+    position[~finite], covariance[~finite] = tracks.x[rows[~finite], :3], tracks.P[rows[~finite], :3, :3]
+    t = np.where(finite, s.T_S + 0.3, s.T_S)
+    remaining = tuple(column[~gone] for column in tracks) if gone.any() else None
+    return remaining, int(gone.sum()), (tracks.track_id[rows], t, position, velocity, covariance, tracks.identity[rows],
+                                        tracks.last_update_s[rows])
+
+
+def check_frame(rng):
+    s = TrackerScene(rng)
+    assert close(compiled_frame(s), reference_frame(s))
+
+
+def check_confirmed(rng):
+    s = TrackerScene(rng)
+    remaining, deleted, out = tracker._confirmed(*confirmed_args(s))
+    assert close((None if remaining is None else tuple(remaining), deleted, out), reference_confirmed(s))
+
+
+def check_update_and_maintain(rng):
+    s = TrackerScene(rng)
+    args = own_copies(update_and_maintain_args(s))
+    after, counts = tracker._update_and_maintain(*args)
+    expected = reference_tracks_after(*update_and_maintain_args(s))
+    assert close((tuple(args[0] if after is None else after), counts), expected)
+
+
+def check_to_local_enu(rng):
+    s = TrackerScene(rng)
+    assert close(measurement.to_local_enu(*s.frame), reference_to_local_enu(*s.frame))
+
+
+def check_predict(rng):
+    s = TrackerScene(rng)
+    assert close(kalman.predict(s.x, s.P, *s.model[1:]), reference_predict(s.x, s.P, *s.model[1:]))
+
+
+def check_update(rng):
+    s = TrackerScene(rng)
+    assert close(kalman.update(*update_args(s)), reference_update(*update_args(s)))
+
+
+def check_predict_positions(rng):
+    s = TrackerScene(rng)
+    rows = np.flatnonzero(s.tracks.is_confirmed)
+    got, ref = kalman.predict_positions(s.x, s.P, rows, 0.3, 1.0), reference_predict_positions(s.x, s.P, rows, 0.3, 1.0)
+    assert close(got[3], ref[3]) and all(close(a[ref[3]], b[ref[3]]) for a, b in zip(got[:3], ref[:3]))
+
+
+def check_gate(rng):
+    s = TrackerScene(rng)
+    args = (*s.prior, s.z, s.R, s.identity, s.ids, s.GATE_D2)
+    assert close(gating.gate(*args), reference_gate(*args))
+
+
+def check_mahalanobis(rng):
+    s = scene_with_detections(rng)
+    x, P, z, R = s.pair(rng)
+    d2, logdet = gating.mahalanobis(*kalman.innovation(x, P, z, R), s.GATE_D2)
+    ref = reference_d2_logdet(x, P, z, R)
+    if ref is not None and ref[0] <= s.GATE_D2:
+        assert close((d2, logdet), ref)
+    else:
+        assert not d2 <= s.GATE_D2   # beyond the gate, or NaN
+    assert gating.gate_threshold(s.SETTINGS.gate_probability) == pytest.approx(
+        chi2_quantile_3(s.SETTINGS.gate_probability), rel=1e-9)
+
+
+def check_assign(rng):
+    s = TrackerScene(rng)
+    assert close(tracker_assignment(s.allowed, s.cost)[0], reference_assignment(s.allowed, s.cost))
+
+
+def check_births(rng):
+    s = TrackerScene(rng)
+    assert close(initiation.births(*births_args(s)), reference_births(*births_args(s)))
+    assert close(initiation.new_tracks(*new_tracks_args(s)), reference_new_tracks(*new_tracks_args(s)))
+
+
+def check_maintenance(rng):
+    s = TrackerScene(rng)
+    t = own_copies(s.tracks)
+    expected = reference_record_hits(t.hits, t.frames_seen, t.is_confirmed, s.updated, s.confirm_hits)
+    newly, hopeless = maintenance.record_hits(t.hits, t.frames_seen, t.is_confirmed, s.updated, s.confirm_hits)
+    assert close((t.hits, t.frames_seen, t.is_confirmed, newly, hopeless), expected)
+    stale = maintenance.stale_duplicates(s.identity, s.tracks.is_confirmed, s.updated)
+    assert close(stale, reference_stale_duplicates(s.identity, s.tracks.is_confirmed, s.updated))
+    assert close(maintenance.survivors(s.x, s.P, hopeless, stale), reference_survivors(s.x, s.P, hopeless, stale))
+    gone = s.now_s - s.tracks.last_update_s > s.DELETE_AFTER_S
+    assert close(maintenance.timed_out(s.tracks.last_update_s, s.now_s, s.DELETE_AFTER_S), gone)
+    remaining, count = maintenance.without_timed_out(s.tracks, s.now_s, s.DELETE_AFTER_S)
+    assert count == gone.sum() and close(None if remaining is None else tuple(remaining),
+                                         tuple(c[~gone] for c in s.tracks) if gone.any() else None)
+    assert close(tuple(columns.select(s.tracks, s.updated)), tuple(c[s.updated] for c in s.tracks))
+    assert close(tuple(columns.concatenate(s.tracks, t)), tuple(np.concatenate(p) for p in zip(s.tracks, t)))
+
+
+def check_linalg(rng):
+    a = lower_triangle(rng)
+    factor = reference_cholesky(a)
+    assert linalg.positive_definite(*a) == (factor is not None)
+    if factor is not None:
+        assert close(linalg.cholesky(*a), factor)
+        v = rng.normal(0.0, 1.0, 3)
+        L = np.zeros((3, 3))
+        L[np.tril_indices(3)] = factor
+        assert close(np.array(linalg.whiten(linalg.cholesky(*a), *v)), np.linalg.solve(L, v))
+    M, C, out, scratch, accumulate = sandwich_args(rng)
+    expected = reference_sandwich(M, C, out, accumulate)
+    linalg.sandwich(M, C, out, scratch, accumulate)
+    assert close(out, expected)
+
+
+TRACKER_REFERENCE_CHECKS = [check_frame, check_update_and_maintain, check_confirmed, check_to_local_enu, check_predict,
+                            check_update, check_predict_positions, check_gate, check_mahalanobis, check_assign,
+                            check_births, check_maintenance, check_linalg]
+
+
+@pytest.mark.parametrize("check", TRACKER_REFERENCE_CHECKS, ids=[c.__name__ for c in TRACKER_REFERENCE_CHECKS])
+def test_tracker_kernel_matches_an_independent_reference(check):
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        check(rng)
 
 
 KERNELS = [
@@ -270,35 +523,7 @@ KERNELS = [
     (vehicles._step_dynamics, dynamics_args),
     (sensors._frame_rows, frame_rows_args),
     (metrics._first_arrival, arrival_args),
-    (tracker._process_frame, tracker_kernel_args(
-        lambda s: (*s.frame, *s.columns, *s.model, *s.management, s.solved))),
-    (tracker._accept_and_rotate, tracker_kernel_args(lambda s: s.frame)),
-    (tracker._kf_predict, tracker_kernel_args(lambda s: (s.x, s.P, *s.model[1:]))),
-    (tracker._gate, tracker_kernel_args(lambda s: (*s.prior, s.z, s.R, s.identity, s.ids, s.GATE_D2))),
-    (tracker._sole_pairs, tracker_kernel_args(lambda s: (s.allowed,))),
-    (tracker._allowed_block, tracker_kernel_args(lambda s: (s.allowed, s.cost))),
-    (tracker._solved_assignment, tracker_kernel_args(lambda s: (s.allowed, s.answer))),
-    (tracker._allowed_rows_columns, tracker_kernel_args(lambda s: (s.allowed,))),
-    (tracker._update_and_manage, tracker_kernel_args(
-        lambda s: (*s.predicted_columns, s.z, s.R, s.ids, s.assignment, s.allowed, *s.management))),
-    (tracker._kf_update, tracker_kernel_args(lambda s: (s.prior[0][s.updated], s.prior[1][s.updated],
-                                                        s.z[s.assignment[s.updated]], s.R[s.assignment[s.updated]]))),
-    (tracker._record_hits, tracker_kernel_args(lambda s: (s.hits, s.frames_seen, s.is_confirmed, s.updated, 2))),
-    (tracker._births, tracker_kernel_args(lambda s: (s.z, s.R, s.ids, s.assignment, s.allowed, s.GATE_D2))),
-    (tracker._with_new_tracks, tracker_kernel_args(lambda s: (*s.columns, s.z, s.R, s.ids, *s.management[:3],
-                                                              s.management[4]))),
-    (tracker._stale_duplicates, tracker_kernel_args(lambda s: (s.identity, s.is_confirmed, s.updated))),
-    (tracker._select, tracker_kernel_args(lambda s: (s.updated, *s.columns))),
-    (tracker._without_timed_out, tracker_kernel_args(lambda s: (10.6, 1.0, *s.columns))),
-    (tracker._extrapolate, tracker_kernel_args(lambda s: (s.track_id, s.x, s.P, s.is_confirmed, s.identity, s.last_update_s,
-                                                            0.3, 10.0, 1.0))),
-    (tracker._sandwich, sandwich_args),
-    (tracker._innovation, innovation_args),
-    (tracker._mahalanobis, mahalanobis_args),
-    (tracker._cholesky, lower_triangle),
-    (tracker._whiten, lambda rng: (tracker._cholesky(*lower_triangle(rng)), *rng.normal(0.0, 1.0, 3))),
-    (tracker._positive_definite, lower_triangle),
-    (tracker._compatible, lambda rng: tuple(rng.integers(-1, 3, 2).tolist())),
+    *TRACKER_KERNELS,
 ]
 
 
@@ -310,8 +535,12 @@ def same(a, b) -> bool:
 
 
 def own_copies(args):
-    """The arguments with a copy of every writable array, for a kernel that may update them in place."""
-    return tuple(a.copy() if isinstance(a, np.ndarray) and a.flags.writeable else a for a in args)
+    """The arguments with a copy of every writable array, in tuples too (the track columns), for a kernel
+    that may update them in place."""
+    if isinstance(args, tuple):
+        copies = [own_copies(a) for a in args]
+        return type(args)(*copies) if hasattr(args, "_fields") else tuple(copies)
+    return args.copy() if isinstance(args, np.ndarray) and args.flags.writeable else args
 
 
 @pytest.mark.parametrize("kernel, make_args", KERNELS, ids=[k.py_func.__name__ for k, _ in KERNELS])

@@ -14,11 +14,10 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from filterpy.kalman import KalmanFilter
-
 from pacnav_onboard.core.messages import DetectionFrame
 from pacnav_onboard.config.settings import TrackerSettings
-from pacnav_onboard.core.tracking.tracker import REJECT_REASONS, FrameReport, Tracker, _kf_predict, _kf_update
+from pacnav_onboard.core.tracking.tracker import REJECT_REASONS, FrameReport, Tracker
+from tests.test_tracking_kalman import filterpy_kf
 
 DT = 0.05  # 20 Hz
 
@@ -503,62 +502,7 @@ def test_duplicate_detections_do_not_confirm_a_second_track():
     assert tracker.counters["births_suppressed"] == 2 * 20
 
 
-# ---------------------------------------------------------------------- batched Kalman filter
-
-
-H_POSITION = np.hstack([np.eye(3), np.zeros((3, 3))])
-
-
-def random_spd(rng, n, dim, scale):
-    a = rng.normal(0.0, 1.0, (n, dim, dim))
-    return scale * (a @ np.swapaxes(a, 1, 2) / dim + 0.1 * np.eye(dim))
-
-
-def filterpy_kf(x, P, R=None):
-    kf = KalmanFilter(dim_x=6, dim_z=3)
-    kf.x, kf.P, kf.H = x.reshape(6, 1).copy(), P.copy(), H_POSITION.copy()
-    if R is not None:
-        kf.R = R.copy()
-    return kf
-
-
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_batched_predict_equals_filterpy_for_every_track(seed):
-    rng = np.random.default_rng(seed)
-    n = 7
-    tracker = Tracker(TrackerSettings(process_accel_std_m_s2=rng.uniform(0.5, 3.0)))
-    x = rng.normal(0.0, 10.0, (n, 6))
-    P = random_spd(rng, n, 6, 0.5)
-    dts = rng.uniform(-0.6, 1.2, n)  # a different step per track, backwards included
-    F = np.array([tracker._model(dt)[0] for dt in dts])
-    Q = np.array([tracker._model(dt)[1] for dt in dts])
-    x_shared, P_shared = _kf_predict(x, P, F[0], Q[0])  # one step for all, as in a frame
-    for k in range(n):
-        x_one, P_one = _kf_predict(x[k:k + 1], P[k:k + 1], F[k], Q[k])
-        kf = filterpy_kf(x[k], P[k])
-        kf.predict(F=F[k], Q=Q[k])
-        np.testing.assert_allclose(x_one[0], kf.x[:, 0], rtol=1e-12, atol=1e-10)
-        np.testing.assert_allclose(P_one[0], kf.P, rtol=1e-12, atol=1e-10)
-        kf = filterpy_kf(x[k], P[k])
-        kf.predict(F=F[0], Q=Q[0])
-        np.testing.assert_allclose(x_shared[k], kf.x[:, 0], rtol=1e-12, atol=1e-10)
-        np.testing.assert_allclose(P_shared[k], kf.P, rtol=1e-12, atol=1e-10)
-
-
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_batched_update_equals_filterpy_for_every_track(seed):
-    rng = np.random.default_rng(seed)
-    n = 9
-    x = rng.normal(0.0, 10.0, (n, 6))
-    P = random_spd(rng, n, 6, rng.uniform(0.01, 2.0))
-    z = x[:, :3] + rng.normal(0.0, 1.0, (n, 3))
-    R = random_spd(rng, n, 3, rng.uniform(0.001, 1.0))
-    x_post, P_post = _kf_update(x, P, z, R)
-    for k in range(n):
-        kf = filterpy_kf(x[k], P[k])
-        kf.update(z[k], R=R[k])
-        np.testing.assert_allclose(x_post[k], kf.x[:, 0], rtol=1e-12, atol=1e-10)
-        np.testing.assert_allclose(P_post[k], kf.P, rtol=1e-10, atol=1e-12)
+# ---------------------------------------------------------------------- the filter, end to end
 
 
 def test_tracker_filters_exactly_like_one_filterpy_filter_per_target():
