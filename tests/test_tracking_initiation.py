@@ -63,8 +63,8 @@ def test_a_second_detection_of_an_updated_track_or_a_new_one_is_suppressed():
     # 1 sits in the updated track's gate; 3 is 5 cm from 2, which starts a track; 4 as well, and its
     # identity is compatible with 2's unknown one.
     assert born.tolist() == [2] and suppressed == 3
-    assert [born.tolist(), suppressed] == [a.tolist() if hasattr(a, "tolist") else a
-                                           for a in reference_births(z, R, ids, assignment, allowed, gate_d2)]
+    ref_born, ref_suppressed = reference_births(z, R, ids, assignment, allowed, gate_d2)
+    assert ref_born.tolist() == [2] and ref_suppressed == 3
     ids = np.array([-1, -1, 5, -1, 4])                # 4 now differs from 2: another drone
     born, suppressed = initiation.births(z, R, ids, assignment, allowed, gate_d2)
     assert born.tolist() == [2, 4] and suppressed == 2

@@ -115,8 +115,8 @@ def predict_positions(x, P, rows, dt, accel_var):
             velocity[r, i] = x[k, 3 + i]
             finite[r] = finite[r] and math.isfinite(position[r, i])
             for j in range(3):
-                covariance[r, i, j] = (P[k, i, j] + dt * (P[k, i, 3 + j] + P[k, 3 + i, j]) + dt * dt * P[k, 3 + i, 3 + j]
-                                       + (q if i == j else 0.0))
+                covariance[r, i, j] = (P[k, i, j] + dt * (P[k, i, 3 + j] + P[k, 3 + i, j])
+                                       + dt * dt * P[k, 3 + i, 3 + j] + (q if i == j else 0.0))
         for i in range(3):
             for j in range(3):
                 finite[r] = finite[r] and math.isfinite(covariance[r, i, j])

@@ -27,6 +27,10 @@ back to Python for the assignment solver and is processed again with its answer,
 components. Every array a call returns to Python costs about a third of a microsecond, which is why the
 tracks are updated in place and new columns come back only when tracks are deleted or started. (Python
 calls only kernels that run on every frame or every `confirmed`, so `pipeline.warm_up` compiles them all.)
+The components call each other across files, and numba's on-disk cache of a kernel notices edits to its
+own file only: after editing a component, delete the cached machine code (the `*.nbi` and `*.nbc` files,
+or NUMBA_CACHE_DIR), or the kernels of other files keep the old one. (tests/test_compiled.py catches it:
+a stale kernel no longer agrees with its `.py_func`.)
 """
 
 from __future__ import annotations
@@ -50,9 +54,6 @@ from pacnav_onboard.core.tracking.maintenance import (record_hits, stale_duplica
                                                       without_timed_out)
 from pacnav_onboard.core.tracking.measurement import (DETECTION_REASONS, REJECT_REASONS, as_arrays, as_float,
                                                       as_pose, to_local_enu)
-
-__all__ = ["REJECT_REASONS", "FrameReport", "Tracker"]
-
 
 @dataclass(frozen=True)
 class FrameReport:
@@ -245,8 +246,8 @@ class Tracker:
 # ---------------------------------------------------------------------- the compiled composition
 #
 # The kernels Python calls take the track columns as a plain tuple in `TrackColumns` order and name them
-# at once: numba types a plain tuple of arrays in C but a named tuple in Python, which cost about a
-# microsecond more a call, three calls a tick.
+# at once: numba types the arguments of a call in C when they are arrays, numbers or plain tuples of
+# them, but a named tuple in Python, at about 0.7 µs more a call (measured), three calls a tick.
 
 
 @kernel
@@ -257,14 +258,14 @@ def _without_timed_out(columns, t_s, delete_after_s):
 
 @kernel
 def _process_frame(detections, pose, columns, predict, F, Q, t_s, next_id, constants, solved):
-    """Steps 2 to 6 of the module docstring for one frame: the frame's detections (positions, covariances,
-    identities in body FLU) moved into the local ENU frame with the observer's `pose` (x, y, z, yaw:
-    `measurement.to_local_enu`); the tracks (their `columns`) predicted by F and Q when `predict` (`kalman.predict`) and
-    gated (`gating.gate`); then their update and maintenance (`_update_and_maintain`, in place) with the
-    assignment of `association.assign` — given `solved`, the solver's answer for this frame to the
-    problem this kernel returned for it (`association.UNSOLVED` before that). `constants` are the
-    tracker's: maximum range, maximum and minimum position variance, gate on d², M, velocity variance
-    of a new track.
+    """Steps 2 to 6 of the module docstring for one frame: the frame's `detections` (positions,
+    covariances, identities in body FLU) moved into the local ENU frame with the observer's `pose`
+    (x, y, z, yaw: `measurement.to_local_enu`); the tracks (their `columns`) predicted by F and Q when
+    `predict` (`kalman.predict`) and gated (`gating.gate`); then their update and maintenance
+    (`_update_and_maintain`, in place) with the assignment of `association.assign` — given `solved`,
+    the solver's answer for this frame to the problem this kernel returned for it
+    (`association.UNSOLVED` before that). `constants` are the tracker's: maximum range, maximum and
+    minimum position variance, gate on d², M, velocity variance of a new track.
 
     Returns the number of accepted detections with the counts of `DETECTION_REASONS`; the solver's
     problem when it has to assign — the tracks are then left as they were — else None; and what
@@ -332,12 +333,12 @@ def _update_and_maintain(tracks, z, R, ids, assignment, allowed, t_s, next_id, c
 
 @kernel
 def _confirmed(columns, now_s, delete_after_s, dt, filter_t_s, accel_var):
-    """What `Tracker.confirmed` returns, in one call: the tracks (of these `columns`) left after those that timed out by a
-    finite `now_s` (`maintenance.timed_out`; None when none did), how many those are, and the confirmed
-    ones among the rest predicted by `dt` (`kalman.predict_positions`) as their ids and the `TrackSet`
-    columns (time, position, velocity, position covariance, identity, last update). A track whose
-    prediction is not finite (impossible with finite filters and a bounded step) is shown as it is, at
-    the filter time."""
+    """What `Tracker.confirmed` needs, in one call: the tracks (of these `columns`) left after those that
+    timed out by a finite `now_s` (`maintenance.timed_out`; None when none did), how many those are,
+    and the confirmed ones among the rest predicted by `dt` (`kalman.predict_positions`) as their ids
+    and the `TrackSet` columns (time, position, velocity, position covariance, identity, last update).
+    A track whose prediction is not finite (impossible with finite filters and a bounded step) is
+    shown as it is, at the filter time."""
     tracks = TrackColumns(*columns)
     gone = timed_out(tracks.last_update_s, now_s, delete_after_s) & math.isfinite(now_s)
     deleted = np.count_nonzero(gone)
