@@ -1,4 +1,5 @@
-"""Compiled inner loops (numba `njit`, cached on disk next to the modules or in NUMBA_CACHE_DIR).
+"""Compiled inner loops (numba `njit`, cached on disk in a directory per version of the sources: see
+`pacnav_onboard/__init__.py`).
 
 One drone's tick works on a handful of neighbours and a few dozen scan returns: at that size the cost
 of NumPy is its per-call overhead (about a microsecond a call, tens of calls a tick), not arithmetic,

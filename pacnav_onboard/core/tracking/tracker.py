@@ -27,10 +27,9 @@ back to Python for the assignment solver and is processed again with its answer,
 components. Every array a call returns to Python costs about a third of a microsecond, which is why the
 tracks are updated in place and new columns come back only when tracks are deleted or started. (Python
 calls only kernels that run on every frame or every `confirmed`, so `pipeline.warm_up` compiles them all.)
-The components call each other across files, and numba's on-disk cache of a kernel notices edits to its
-own file only: after editing a component, delete the cached machine code (the `*.nbi` and `*.nbc` files,
-or NUMBA_CACHE_DIR), or the kernels of other files keep the old one. (tests/test_compiled.py catches it:
-a stale kernel no longer agrees with its `.py_func`.)
+The components call each other across files, which numba's on-disk cache does not notice by itself: the
+cache directory is named for a digest of the sources (`pacnav_onboard/__init__.py`), so an edit to any
+component recompiles every kernel.
 """
 
 from __future__ import annotations
