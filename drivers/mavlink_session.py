@@ -6,6 +6,9 @@ foreign mode changes and the offboard rules are tested without a network. The ba
 bytes and wait for acknowledgements: `pymavlink_link` feeds it pymavlink messages, `mavsdk_link`
 MAVSDK telemetry. The session speaks NED/FRD on its MAVLink side and ENU on the service side; the
 conversion is `drivers.frames`.
+
+One module of about 400 lines: link supervision, mode ownership and the offboard rules read and write
+the same session state on every message.
 """
 
 from __future__ import annotations

@@ -5,6 +5,9 @@ rules, frames) is `mavlink_session.AutopilotSession`. pymavlink's `mavutil` conn
 on `udpin`, reply to whoever sent the last packet (a foreign packet would redirect our setpoints), so the
 transports are asyncio's own and only the codec is pymavlink's. The codec is the generated MAVLink 2
 dialect, which frames MAVLink 2 whatever `MAVLINK20` says and whoever imported `mavutil` first.
+
+One module of about 400 lines: the three transports (UDP in, UDP out, serial) and the command-ack
+waiting share the reconnect loop and its owned tasks.
 """
 
 from __future__ import annotations

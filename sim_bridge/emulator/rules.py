@@ -19,6 +19,10 @@ is not allowed now); ArduPilot answers them with MAV_RESULT_FAILED (GCS_Common.c
 `_set_mode_common`, `handle_command_component_arm_disarm`; ArduCopter/GCS_Mavlink.cpp
 `handle_MAV_CMD_NAV_TAKEOFF`), DENIED only for malformed requests. The emulated vehicles have no RC
 and an empty mission store, which decides some of the answers.
+
+One module although it is over 400 lines: the two flavours share one `RulesState` and one `supervise`
+step, and most rules are one function with a branch per flavour, so a reader compares PX4 and ArduPilot
+line by line.
 """
 
 from __future__ import annotations
