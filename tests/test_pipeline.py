@@ -50,7 +50,9 @@ def test_follower_elects_the_persistent_neighbour():
 
 
 def test_informed_drone_slows_down_with_mean_neighbour_distance():
-    config = from_mapping(OnboardConfig, {"mission": {"goal_enu_m": [100.0, 0.0]}})
+    """Eq. (5) alone: without the cohesion pull and the regroup, which would also act here."""
+    config = from_mapping(OnboardConfig, {"mission": {"goal_enu_m": [100.0, 0.0]},
+                                          "planner": {"cohesion": False, "informed_regroup": False}})
     near = fly(Pipeline(config), hover, lambda t: [[-1.0, 2.0, 2.0], [-1.0, -2.0, 2.0]], 3.0)
     far = fly(Pipeline(config), hover, lambda t: [[-10.0, 0.0, 2.0]], 3.0)
     alone = fly(Pipeline(config), hover, lambda t: np.zeros((0, 3)), 3.0)

@@ -46,6 +46,46 @@ class PlannerSettings:
         True, "improvement: apply criterion (ii) only while the previous target is still tracked")
     loop_aware_persistence: bool = param(
         True, "improvement: weight persistence by straightness (net displacement / path length)")
+    cohesion: bool = param(
+        True, "improvement: add a pull towards the centroid of the tracked neighbours to n (docs/design.md §4)")
+    cohesion_follower_weight: float = param(
+        0.3, "w_f: a follower's pull, as a fraction of K^n (centroid offset, capped at the look-ahead)",
+        ge=0, search=(0.0, 1.0))
+    cohesion_informed_weight: float = param(
+        0.15, "w_i: an informed drone's pull towards the neighbours it sees, as a fraction of K^n",
+        ge=0, search=(0.0, 0.6))
+    cohesion_ramp_m: float = param(
+        3.0, "the pull is zero within R^f of the centroid and grows to full over this distance beyond, m",
+        gt=0, search=(0.5, 8.0))
+    lost_follower: bool = param(
+        True, "improvement: a follower with no target flies to where its target was last seen, then searches")
+    lost_extrapolate_s: float = param(
+        2.0, "the lost follower's aim is the target's last position plus its last velocity times this, s",
+        ge=0, search=(0.0, 6.0))
+    lost_arrival_m: float = param(
+        1.0, "within this distance of its aim a lost follower stops and searches, m", gt=0, search=(0.3, 3.0))
+    lost_timeout_s: float = param(
+        15.0, "a lost follower that has not reached its aim by then searches where it is, s",
+        gt=0, search=(3.0, 40.0))
+    informed_regroup: bool = param(
+        True, "improvement: an informed drone that leaves its neighbours behind waits or turns back for a while")
+    regroup_distance_m: float = param(
+        10.0, "neighbours beyond this no longer count as kept (keep it below the detection range), m",
+        gt=0, search=(5.0, 14.0))
+    regroup_min_neighbours: int = param(
+        1, "an informed drone regroups when fewer neighbours than this are within regroup_distance_m",
+        ge=1, search=(1, 3))
+    regroup_wait_s: float = param(
+        8.0, "longest a single regroup lasts before the drone goes on, s", gt=0, search=(1.0, 30.0))
+    regroup_cooldown_s: float = param(
+        10.0, "after a regroup that timed out, the drone goes on for at least this long, s",
+        ge=0, search=(0.0, 30.0))
+    regroup_return_speed_m_s: float = param(
+        0.5, "speed back towards where the neighbours were last seen while regrouping (0 = stop and wait), m/s",
+        ge=0, search=(0.0, 1.0))
+    search_yaw_rate_rad_s: float = param(
+        0.5, "improvement: with no neighbour in view, turn at this rate to look for them (0 = off), rad/s",
+        ge=0, search=(0.0, 1.5))
 
     def __post_init__(self) -> None:
         if self.history_sample_s * self.min_history_elements > self.history_window_s + 1e-9:

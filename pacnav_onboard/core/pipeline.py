@@ -15,6 +15,7 @@ import numpy as np
 
 from pacnav_onboard.core.planning.avoidance import avoidance_vector
 from pacnav_onboard.core.planning.command import heading, horizontal_command, vertical_speed
+from pacnav_onboard.core.planning.heading_search import search_yaw
 from pacnav_onboard.core.messages import DetectionFrame, OwnState, Scan, TrackSet, VelocityCommand
 from pacnav_onboard.core.planning.navigator import NavigationContext, Navigator
 from pacnav_onboard.core.planning.pacnav import PacnavNavigator
@@ -38,6 +39,9 @@ class Diagnostics:
     avoidance_enu_m_s: np.ndarray
     tracks: TrackSet
     rejected_detections: Mapping[str, int] = field(default_factory=dict)
+    # behaviour this tick: "informed" (heading for the goal), "wait" (informed, regrouping), "follow",
+    # "lost" (flying to where the target was last seen), "search" (lost and looking), "hold"
+    mode: str = "hold"
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,6 +65,8 @@ class Pipeline:
         self._scan: Scan | None = None
         self._scan_obstacles = np.zeros((0, 2))
         self._target_id: int | None = None
+        self._search_yaw_rate_rad_s = 0.0 if planner.faithful else planner.search_yaw_rate_rad_s
+        self._search_yaw_rad: float | None = None
 
     def _obstacles_from(self, scan: Scan | None) -> np.ndarray:
         """Scan obstacles in the local frame, converted once per scan (the service hands the same scan
@@ -107,7 +113,12 @@ class Pipeline:
         u = np.array([u_x, u_y])
         vz = vertical_speed(float(own_state.position_enu_m[2]), s.altitude_m, s.altitude_gain_per_s,
                             s.max_vertical_speed_m_s)
-        yaw = heading(s.heading_mode, own_state.yaw_rad, u, neighbours - p)
+        if len(neighbours) or self._search_yaw_rate_rad_s == 0.0:
+            yaw = heading(s.heading_mode, own_state.yaw_rad, u, neighbours - p)
+            self._search_yaw_rad = None
+        else:
+            yaw = self._search_yaw_rad = search_yaw(self._search_yaw_rad, own_state.yaw_rad,
+                                                    self._search_yaw_rate_rad_s, dt)
 
         switched = (decision.target_id is not None and self._target_id is not None
                     and decision.target_id != self._target_id)
@@ -121,7 +132,13 @@ class Pipeline:
                         target_enu_m=decision.target_enu_m, target_switched=switched,
                         candidate_scores=decision.candidate_scores, track_count=len(tracks),
                         obstacle_count=len(scan_points), navigation_enu_m_s=decision.navigation_enu_m_s,
-                        avoidance_enu_m_s=c, tracks=tracks, rejected_detections=rejected))
+                        avoidance_enu_m_s=c, tracks=tracks, rejected_detections=rejected,
+                        mode=decision.mode or _mode(self.goal_enu_m is not None, decision.target_id)))
+
+
+def _mode(informed: bool, target_id: int | None) -> str:
+    """The behaviour mode of a navigator that does not name one (the baselines)."""
+    return "informed" if informed else "follow" if target_id is not None else "hold"
 
 
 def warm_up(config: OnboardConfig, seconds_s: float = 6.0) -> int:

@@ -51,6 +51,7 @@ class NavigationDecision:
     target_id: int | None = None              # followed track id; None when heading for the goal or holding
     target_enu_m: np.ndarray | None = None    # d_i[k], (2,)
     candidate_scores: Mapping[int, float] = field(default_factory=dict)
+    mode: str | None = None                   # behaviour this tick (pipeline.Diagnostics.mode); None = derived
 
 
 class Navigator(Protocol):

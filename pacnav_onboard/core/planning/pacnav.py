@@ -7,10 +7,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pacnav_onboard.core.planning.cohesion import cohesion_pull
+from pacnav_onboard.core.planning.lost_follower import LostFollower
 from pacnav_onboard.core.planning.navigation import informed_navigation, informed_slowdown, uninformed_navigation
 from pacnav_onboard.core.planning.navigator import NavigationContext, NavigationDecision
 from pacnav_onboard.core.planning.path_history import PathHistories
 from pacnav_onboard.core.planning.path_metrics import PathSteps, path_persistence, path_similarity, path_steps, path_straightness
+from pacnav_onboard.core.planning.regroup import Regroup
 from pacnav_onboard.config.settings import PlannerSettings
 from pacnav_onboard.core.planning.target_selection import CandidateInputs, choose_target
 
@@ -29,7 +32,8 @@ class PacnavNavigator:
     """Per-drone PACNav state: the followed neighbour j* and the previous target d_i[k−1].
 
     With `faithful` set, the paper's rules apply exactly (plain argmax, criterion (ii) always, plain
-    persistence); otherwise the improvements named in the settings apply (docs/design.md §4, pitfalls)."""
+    persistence, no cohesion, a follower without target holds, the informed drone never waits);
+    otherwise the improvements named in the settings apply (docs/design.md §4, pitfalls)."""
 
     name = "pacnav"
 
@@ -37,6 +41,9 @@ class PacnavNavigator:
         self.switching_margin = 0.0 if settings.faithful else settings.switching_margin
         self.gate_criterion_ii_on_tracked = settings.gate_criterion_ii_on_tracked and not settings.faithful
         self.loop_aware = settings.loop_aware_persistence and not settings.faithful
+        self.cohesion = settings.cohesion and not settings.faithful
+        self.lost = LostFollower() if settings.lost_follower and not settings.faithful else None
+        self.regroup = Regroup() if settings.informed_regroup and not settings.faithful else None
         self.target_id: int | None = None
         self.previous_target_enu_m: np.ndarray | None = None
         self._metrics_key: tuple | None = None
@@ -63,9 +70,14 @@ class PacnavNavigator:
         distances = context.neighbour_distances_m
 
         if context.goal_enu_m is not None:   # informed: f_ig = 1, eq. (5)
+            back = None if self.regroup is None else self.regroup.navigate(context.t_s, p, neighbours, distances, s)
+            if back is not None:
+                return NavigationDecision(back, None, None, mode="wait")
             slowdown = informed_slowdown(distances, s.proximity_radius_m, s.min_normalised_speed)
             n = informed_navigation(p, context.goal_enu_m, slowdown, s.navigation_gain, s.lookahead_m)
-            return NavigationDecision(n, None, context.goal_enu_m)
+            if self.cohesion:
+                n = n + self._pull(p, neighbours, s.cohesion_informed_weight, s)
+            return NavigationDecision(n, None, context.goal_enu_m, mode="informed")
 
         ids = context.tracks.track_ids
         h = self._history_metrics(context.histories, ids, s)
@@ -80,15 +92,28 @@ class PacnavNavigator:
         row = choice.row
         if row < 0 and followed is not None:   # no candidates: keep following while still tracked
             row = ids.index(followed)
-        if row < 0:                            # nobody to follow: hold position
+        if row < 0:                            # nobody to follow: hold position, or look for the swarm
             self.target_id = None
-            return NavigationDecision(np.zeros(2), None, None, candidate_report)
+            if self.lost is None:
+                return NavigationDecision(np.zeros(2), None, None, candidate_report, mode="hold")
+            self.lost.observe(neighbours, None, None)
+            n, mode = self.lost.navigate(context.t_s, p, neighbours, s)
+            return NavigationDecision(n, None, self.lost.aim_enu_m, candidate_report, mode=mode)
 
         chosen = ids[row]
         # d_i[k] = [H_ij*]_1, eq. (1); a track kept before its first sample is aimed at directly
         target = h.steps.newest_enu_m[row] if h.steps.element_count[row] else neighbours[row]
         n = uninformed_navigation(p, target, neighbours, s.navigation_gain, s.lookahead_m,
                                   s.safety_radius_m, s.proximity_radius_m)
+        if self.cohesion:
+            n = n + self._pull(p, neighbours, s.cohesion_follower_weight, s)
+        if self.lost is not None:
+            self.lost.observe(neighbours, neighbours[row], context.tracks.velocity_enu_m_s[row, :2])
         self.target_id = chosen
         self.previous_target_enu_m = target
-        return NavigationDecision(n, chosen, target, candidate_report)
+        return NavigationDecision(n, chosen, target, candidate_report, mode="follow")
+
+    @staticmethod
+    def _pull(p: np.ndarray, neighbours: np.ndarray, weight: float, s: PlannerSettings) -> np.ndarray:
+        return cohesion_pull(p, neighbours, weight, s.navigation_gain, s.proximity_radius_m, s.cohesion_ramp_m,
+                             s.lookahead_m)

@@ -1,0 +1,28 @@
+"""Cohesion: a pull towards the centroid of the tracked neighbours, added to the navigation vector n.
+
+Beyond the paper (docs/design.md §4, improvements). PACNav's follower is drawn only to its one target
+and its informed drone only slows down; under a limited field of view, missed detections and occlusion
+a follower that loses its target drifts off with whoever it follows next, and the swarm splits. A weak
+pull towards the neighbours seen keeps the group together. It is zero within R^f of the centroid (the
+drones are together; the paper's rules and the avoidance decide there) and grows linearly to full over
+`ramp_m` beyond, so it never drives drones into one another; the avoidance vector is added after it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def cohesion_pull(position_enu_m: np.ndarray, neighbours_enu_m: np.ndarray, weight: float, navigation_gain: float,
+                  proximity_radius_m: float, ramp_m: float, lookahead_m: float) -> np.ndarray:
+    """w K^n f(d) (a_c − p_i): a_c the point at most `lookahead_m` from p_i towards the centroid p̄ of
+    the neighbours (n, 2), d = ‖p̄ − p_i‖ and f(d) = clip((d − R^f)/ramp_m, 0, 1). Zero without
+    neighbours. Capping the offset at the look-ahead bounds the pull at w K^n `lookahead_m`, like n."""
+    if len(neighbours_enu_m) == 0 or weight == 0.0:
+        return np.zeros(2)
+    offset = np.mean(neighbours_enu_m, axis=0) - position_enu_m
+    distance = float(np.hypot(offset[0], offset[1]))
+    fade = min(max((distance - proximity_radius_m) / ramp_m, 0.0), 1.0)
+    if fade == 0.0:
+        return np.zeros(2)
+    return (weight * navigation_gain * fade * min(distance, lookahead_m) / distance) * offset

@@ -1,0 +1,67 @@
+"""Lost follower: a follower left without a target goes to where it last saw it, then searches.
+
+Beyond the paper (docs/design.md §4, improvements). PACNav's follower holds its position when it has
+no target candidate (paper §III-B); in a forest, with a limited field of view and occlusion, the drone
+it followed is then usually just behind a trunk, flying on towards the goal, and a drone that holds
+loses the swarm for good. This one aims at the target's last position, extrapolated along its last
+velocity for `lost_extrapolate_s` (the target was moving on), or at the centroid of the neighbours last
+seen when it never had a target, all in its local ENU frame (odometry needs no other reference). Once
+there, or after `lost_timeout_s`, it stops and searches: the pipeline turns it to look around.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pacnav_onboard.core.planning.navigation import uninformed_navigation
+from pacnav_onboard.config.settings import PlannerSettings
+
+FLYING, SEARCHING, HOLDING = "lost", "search", "hold"
+
+
+class LostFollower:
+    """What a follower remembers of the swarm it was with, and where it goes once it has lost it."""
+
+    def __init__(self) -> None:
+        self.last_target_enu_m: np.ndarray | None = None
+        self.last_target_velocity_enu_m_s = np.zeros(2)
+        self.last_centroid_enu_m: np.ndarray | None = None
+        self.aim_enu_m: np.ndarray | None = None
+        self.lost_since_s: float | None = None
+        self.searching = False
+
+    def observe(self, neighbours_enu_m: np.ndarray, target_enu_m: np.ndarray | None,
+                target_velocity_enu_m_s: np.ndarray | None) -> None:
+        """Remember this tick's target (when there is one) and the centroid of the neighbours in view;
+        a target ends any search."""
+        if len(neighbours_enu_m):
+            self.last_centroid_enu_m = np.mean(neighbours_enu_m, axis=0)
+        if target_enu_m is not None:
+            self.last_target_enu_m = np.array(target_enu_m, float)
+            self.last_target_velocity_enu_m_s = np.array(target_velocity_enu_m_s, float)
+            self.aim_enu_m, self.lost_since_s, self.searching = None, None, False
+
+    def navigate(self, t_s: float, position_enu_m: np.ndarray, neighbours_enu_m: np.ndarray,
+                 settings: PlannerSettings) -> tuple[np.ndarray, str]:
+        """n and the mode of a follower that has no target this tick: "lost" while flying to the aim,
+        "search" once there (zero n, as the paper's hold), "hold" while it has never had a target but
+        sees neighbours (taking off: their histories are still too short)."""
+        s = settings
+        if self.last_target_enu_m is None and len(neighbours_enu_m):
+            self.lost_since_s, self.searching = None, False   # once they vanish, go to where they were
+            return np.zeros(2), HOLDING   # never had a target (taking off): the paper's hold
+        if self.lost_since_s is None:
+            self.lost_since_s = t_s
+            if self.last_target_enu_m is not None:
+                self.aim_enu_m = self.last_target_enu_m + s.lost_extrapolate_s * self.last_target_velocity_enu_m_s
+            else:
+                self.aim_enu_m = self.last_centroid_enu_m
+        if self.aim_enu_m is None or (not self.searching and (
+                t_s - self.lost_since_s >= s.lost_timeout_s
+                or float(np.hypot(*(self.aim_enu_m - position_enu_m))) <= s.lost_arrival_m)):
+            self.searching = True
+        if self.searching:
+            return np.zeros(2), SEARCHING
+        n = uninformed_navigation(position_enu_m, self.aim_enu_m, neighbours_enu_m, s.navigation_gain, s.lookahead_m,
+                                  s.safety_radius_m, s.proximity_radius_m)
+        return n, FLYING

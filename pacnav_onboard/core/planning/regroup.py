@@ -1,0 +1,54 @@
+"""Regroup: an informed drone that has left its neighbours behind waits for them, or turns back.
+
+Beyond the paper (docs/design.md §4, improvements). PACNav's informed drone slows down with the mean
+distance of its neighbours but never below V^m (eq. (5)), also when it sees none: under hard sensing it
+flies on alone and its followers, having lost it, stay behind. Here, when fewer than
+`regroup_min_neighbours` neighbours are within `regroup_distance_m` (below the detector's range, so the
+drone reacts before they vanish), it flies back towards where it last saw them at
+`regroup_return_speed_m_s` (0 = stops) until enough are within that distance again, for at most
+`regroup_wait_s`. A regroup that runs out of time is followed by at least `regroup_cooldown_s` of going
+on, so the drone always reaches the goal in bounded time even when its followers are gone for good.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pacnav_onboard.core.planning.navigation import informed_navigation
+from pacnav_onboard.config.settings import PlannerSettings
+
+GOING, WAITING = "informed", "wait"
+
+
+class Regroup:
+    """An informed drone's memory of its neighbours and of its current regroup."""
+
+    def __init__(self) -> None:
+        self.last_centroid_enu_m: np.ndarray | None = None
+        self.waiting_since_s: float | None = None
+        self.going_until_s = -np.inf
+
+    def navigate(self, t_s: float, position_enu_m: np.ndarray, neighbours_enu_m: np.ndarray,
+                 distances_m: np.ndarray, settings: PlannerSettings) -> np.ndarray | None:
+        """n back towards the neighbours while regrouping (zero when stopped or with nowhere to go back
+        to), or None when the drone should go on towards the goal."""
+        s = settings
+        kept = int(np.count_nonzero(distances_m <= s.regroup_distance_m))
+        if len(neighbours_enu_m):
+            self.last_centroid_enu_m = np.mean(neighbours_enu_m, axis=0)
+        if kept >= s.regroup_min_neighbours:
+            self.waiting_since_s = None
+            return None
+        if self.waiting_since_s is None:
+            if t_s < self.going_until_s:
+                return None
+            self.waiting_since_s = t_s
+        if t_s - self.waiting_since_s >= s.regroup_wait_s:
+            self.waiting_since_s = None
+            self.going_until_s = t_s + s.regroup_cooldown_s
+            return None
+        if self.last_centroid_enu_m is None or s.regroup_return_speed_m_s == 0.0:
+            return np.zeros(2)
+        # K^n (a_n − p_i) towards the centroid, scaled to the return speed at full look-ahead
+        scale = s.regroup_return_speed_m_s / (s.navigation_gain * s.lookahead_m)
+        return informed_navigation(position_enu_m, self.last_centroid_enu_m, scale, s.navigation_gain, s.lookahead_m)
