@@ -146,6 +146,14 @@ def test_regroup_ends_as_soon_as_the_neighbours_are_back():
     assert regroup_step(regroup, 2.1, []) is not None           # no cooldown after a regroup that worked
 
 
+def test_regroup_lasts_until_the_neighbours_are_within_the_rejoin_distance():
+    regroup = Regroup()
+    assert regroup_step(regroup, 0.0, [[-8.0, 0.0]]) is None        # within regroup_distance_m: going on
+    assert regroup_step(regroup, 0.1, [[-11.0, 0.0]]) is not None
+    assert regroup_step(regroup, 0.2, [[-8.0, 0.0]]) is not None    # back within 10 m, not yet within 6 m
+    assert regroup_step(regroup, 0.3, [[-5.5, 0.0]]) is None
+
+
 def test_regroup_counts_neighbours_against_the_minimum():
     settings = PlannerSettings(regroup_min_neighbours=2)
     assert regroup_step(Regroup(), 0.0, [[-3.0, 0.0]], settings) is not None
@@ -232,7 +240,7 @@ def test_informed_drone_waits_for_followers_left_behind_and_the_faithful_one_fli
 
 
 def test_informed_drone_is_pulled_towards_the_followers_it_sees():
-    followers = lambda t: [[-6.0, 5.0, 2.0], [-6.0, 7.0, 2.0]]   # kept: within 10 m
+    followers = lambda t: [[-5.0, 2.0, 2.0], [-5.0, 3.0, 2.0]]   # kept: within the rejoin distance
     with_pull = fly(Pipeline(config([100.0, 0.0])), followers, 2.0)[-1].command.velocity_enu_m_s
     without = fly(Pipeline(config([100.0, 0.0], cohesion=False)), followers, 2.0)[-1].command.velocity_enu_m_s
     assert without[1] == pytest.approx(0.0, abs=1e-6)

@@ -75,6 +75,9 @@ class PlannerSettings:
     regroup_min_neighbours: int = param(
         1, "an informed drone regroups when fewer neighbours than this are within regroup_distance_m",
         ge=1, search=(1, 3))
+    regroup_rejoin_m: float = param(
+        6.0, "a regroup ends once regroup_min_neighbours are within this distance again, m",
+        gt=0, search=(4.0, 12.0))
     regroup_wait_s: float = param(
         8.0, "longest a single regroup lasts before the drone goes on, s", gt=0, search=(1.0, 30.0))
     regroup_cooldown_s: float = param(
@@ -92,6 +95,9 @@ class PlannerSettings:
             raise ValueError(
                 "history_window_s must hold min_history_elements samples of history_sample_s "
                 f"({self.min_history_elements} × {self.history_sample_s} s > {self.history_window_s} s)")
+        if self.regroup_rejoin_m > self.regroup_distance_m:
+            raise ValueError(f"regroup_rejoin_m ({self.regroup_rejoin_m} m) must be <= regroup_distance_m "
+                             f"({self.regroup_distance_m} m)")
 
 
 @dataclass(frozen=True)

@@ -5,9 +5,11 @@ distance of its neighbours but never below V^m (eq. (5)), also when it sees none
 flies on alone and its followers, having lost it, stay behind. Here, when fewer than
 `regroup_min_neighbours` neighbours are within `regroup_distance_m` (below the detector's range, so the
 drone reacts before they vanish), it flies back towards where it last saw them at
-`regroup_return_speed_m_s` (0 = stops) until enough are within that distance again, for at most
-`regroup_wait_s`. A regroup that runs out of time is followed by at least `regroup_cooldown_s` of going
-on, so the drone always reaches the goal in bounded time even when its followers are gone for good.
+`regroup_return_speed_m_s` (0 = stops) until enough are within `regroup_rejoin_m` again, for at most
+`regroup_wait_s`. The closer rejoin distance matters: a drone that turned round at the edge of the
+first one would only dither there, and followers do not pick a target whose path does not persist.
+A regroup that runs out of time is followed by at least `regroup_cooldown_s` of going on, so the
+drone reaches the goal in bounded time even when its followers are gone for good.
 """
 
 from __future__ import annotations
@@ -33,7 +35,10 @@ class Regroup:
         """n back towards the neighbours while regrouping (zero when stopped or with nowhere to go back
         to), or None when the drone should go on towards the goal."""
         s = settings
-        kept = int(np.count_nonzero(distances_m <= s.regroup_distance_m))
+        # hysteresis: a regroup starts when the neighbours fall beyond regroup_distance_m and ends only
+        # when they are back within regroup_rejoin_m, close enough to see the drone lead off again
+        radius = s.regroup_distance_m if self.waiting_since_s is None else s.regroup_rejoin_m
+        kept = int(np.count_nonzero(distances_m <= radius))
         if len(neighbours_enu_m):
             self.last_centroid_enu_m = np.mean(neighbours_enu_m, axis=0)
         if kept >= s.regroup_min_neighbours:
