@@ -40,6 +40,16 @@ def test_cohesion_ramps_up_beyond_the_proximity_radius_then_is_capped_at_the_loo
     assert np.allclose(pull([[-20.0, 0.0], [-30.0, 0.0]]), [-0.9, 0.0])
 
 
+def test_a_follower_is_steered_towards_the_group_but_never_braked():
+    along_x = np.array([1.0, 0.0])
+    # centroid behind and to the left: only the sideways part is kept
+    n = cohesion_pull(P0, np.array([[-10.0, 10.0]]), 0.5, 1.2, 4.0, 2.0, 1.5, steer_only_along_enu=along_x)
+    assert n[0] == pytest.approx(0.0) and n[1] == pytest.approx(0.9 / math.sqrt(2))
+    # ahead and to the left: kept whole
+    n = cohesion_pull(P0, np.array([[10.0, 10.0]]), 0.5, 1.2, 4.0, 2.0, 1.5, steer_only_along_enu=along_x)
+    assert np.allclose(n, [0.9 / math.sqrt(2), 0.9 / math.sqrt(2)])
+
+
 def test_cohesion_aims_at_the_centroid_of_all_neighbours():
     n = pull([[10.0, 10.0], [10.0, -10.0]])
     assert n[0] > 0 and n[1] == pytest.approx(0.0)
@@ -241,7 +251,7 @@ def test_informed_drone_waits_for_followers_left_behind_and_the_faithful_one_fli
 
 def test_informed_drone_is_pulled_towards_the_followers_it_sees():
     followers = lambda t: [[-5.0, 2.0, 2.0], [-5.0, 3.0, 2.0]]   # kept: within the rejoin distance
-    with_pull = fly(Pipeline(config([100.0, 0.0])), followers, 2.0)[-1].command.velocity_enu_m_s
+    with_pull = fly(Pipeline(config([100.0, 0.0], cohesion_informed_weight=0.15)), followers, 2.0)[-1].command.velocity_enu_m_s
     without = fly(Pipeline(config([100.0, 0.0], cohesion=False)), followers, 2.0)[-1].command.velocity_enu_m_s
     assert without[1] == pytest.approx(0.0, abs=1e-6)
     assert with_pull[1] > 0.05 and with_pull[0] < without[0]

@@ -52,7 +52,7 @@ class PlannerSettings:
         0.3, "w_f: a follower's pull, as a fraction of K^n (centroid offset, capped at the look-ahead)",
         ge=0, search=(0.0, 1.0))
     cohesion_informed_weight: float = param(
-        0.15, "w_i: an informed drone's pull towards the neighbours it sees, as a fraction of K^n",
+        0.0, "w_i: an informed drone's pull towards the neighbours it sees, as a fraction of K^n (0 = off)",
         ge=0, search=(0.0, 0.6))
     cohesion_ramp_m: float = param(
         3.0, "the pull is zero within R^f of the centroid and grows to full over this distance beyond, m",

@@ -14,10 +14,16 @@ import numpy as np
 
 
 def cohesion_pull(position_enu_m: np.ndarray, neighbours_enu_m: np.ndarray, weight: float, navigation_gain: float,
-                  proximity_radius_m: float, ramp_m: float, lookahead_m: float) -> np.ndarray:
+                  proximity_radius_m: float, ramp_m: float, lookahead_m: float,
+                  steer_only_along_enu: np.ndarray | None = None) -> np.ndarray:
     """w K^n f(d) (a_c − p_i): a_c the point at most `lookahead_m` from p_i towards the centroid p̄ of
     the neighbours (n, 2), d = ‖p̄ − p_i‖ and f(d) = clip((d − R^f)/ramp_m, 0, 1). Zero without
-    neighbours. Capping the offset at the look-ahead bounds the pull at w K^n `lookahead_m`, like n."""
+    neighbours. Capping the offset at the look-ahead bounds the pull at w K^n `lookahead_m`, like n.
+
+    With `steer_only_along_enu` (a follower's n), the part of the pull against that direction is
+    dropped: the pull steers the follower towards the group but never brakes it, since the drones
+    ahead of the group, which the informed drones wait for (eq. (5)), would otherwise slow the whole
+    swarm down."""
     if len(neighbours_enu_m) == 0 or weight == 0.0:
         return np.zeros(2)
     offset = np.mean(neighbours_enu_m, axis=0) - position_enu_m
@@ -25,4 +31,11 @@ def cohesion_pull(position_enu_m: np.ndarray, neighbours_enu_m: np.ndarray, weig
     fade = min(max((distance - proximity_radius_m) / ramp_m, 0.0), 1.0)
     if fade == 0.0:
         return np.zeros(2)
-    return (weight * navigation_gain * fade * min(distance, lookahead_m) / distance) * offset
+    pull = (weight * navigation_gain * fade * min(distance, lookahead_m) / distance) * offset
+    if steer_only_along_enu is not None:
+        norm = float(np.hypot(steer_only_along_enu[0], steer_only_along_enu[1]))
+        if norm > 1e-9:
+            along = float(pull @ steer_only_along_enu) / norm
+            if along < 0.0:
+                pull = pull - (along / norm) * steer_only_along_enu
+    return pull

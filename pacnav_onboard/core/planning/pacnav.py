@@ -106,7 +106,7 @@ class PacnavNavigator:
         n = uninformed_navigation(p, target, neighbours, s.navigation_gain, s.lookahead_m,
                                   s.safety_radius_m, s.proximity_radius_m)
         if self.cohesion:
-            n = n + self._pull(p, neighbours, s.cohesion_follower_weight, s)
+            n = n + self._pull(p, neighbours, s.cohesion_follower_weight, s, steer_only_along_enu=n)
         if self.lost is not None:
             self.lost.observe(neighbours, neighbours[row], context.tracks.velocity_enu_m_s[row, :2])
         self.target_id = chosen
@@ -114,6 +114,7 @@ class PacnavNavigator:
         return NavigationDecision(n, chosen, target, candidate_report, mode="follow")
 
     @staticmethod
-    def _pull(p: np.ndarray, neighbours: np.ndarray, weight: float, s: PlannerSettings) -> np.ndarray:
+    def _pull(p: np.ndarray, neighbours: np.ndarray, weight: float, s: PlannerSettings,
+              steer_only_along_enu: np.ndarray | None = None) -> np.ndarray:
         return cohesion_pull(p, neighbours, weight, s.navigation_gain, s.proximity_radius_m, s.cohesion_ramp_m,
-                             s.lookahead_m)
+                             s.lookahead_m, steer_only_along_enu)
