@@ -279,3 +279,18 @@ def test_heading_turns_to_search_without_neighbours_and_faces_them_when_seen():
     assert seen.command.yaw_rad == pytest.approx(-0.5 * math.pi, abs=0.05)
     faithful = fly(Pipeline(config(faithful=True)), nobody, 0.5, yaw=1.0)[-1]
     assert faithful.command.yaw_rad == pytest.approx(1.0)
+
+
+def test_faithful_ignores_every_improvement_switch():
+    """faithful = true gives the paper's commands whatever the improvement keys say: the same flight
+    (a leader seen, then lost; an informed drone left alone) with all of them on and all of them off."""
+    on = {"faithful": True, "cohesion_informed_weight": 0.5}
+    off = {"faithful": True, "cohesion": False, "lost_follower": False, "informed_regroup": False,
+           "search_yaw_rate_rad_s": 0.0, "cohesion_informed_weight": 0.0, "gate_criterion_ii_on_tracked": False,
+           "loop_aware_persistence": False, "switching_margin": 0.0}
+    leader = lambda t: [[6.0 + 0.8 * t, 1.0, 2.0], [-10.0, 10.0, 2.0]] if t < 4.0 else np.zeros((0, 3))
+    for goal in (None, [100.0, 0.0]):
+        a, b = (fly(Pipeline(config(goal, **planner)), leader, 7.0, yaw=0.3) for planner in (on, off))
+        assert [o.diagnostics.mode for o in a] == [o.diagnostics.mode for o in b]
+        assert np.array_equal([o.command.velocity_enu_m_s for o in a], [o.command.velocity_enu_m_s for o in b])
+        assert [o.command.yaw_rad for o in a] == [o.command.yaw_rad for o in b]
