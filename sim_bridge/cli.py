@@ -78,6 +78,16 @@ def _headline(metrics: dict) -> str:
             f"real-time factor {metrics['realtime_factor']:.1f}")
 
 
+def _failure_line(metrics: dict) -> str:
+    """Why runs failed (counts per `metrics.FAILURE_CLASSES`), how many drones arrived, and the
+    per-drone tallies."""
+    failures = ", ".join(f"{name} {count}" for name, count in metrics["failures"].items())
+    no_track = metrics["time_fraction"].get("no_track", 0.0)
+    return (f"  failed runs by class: {failures}; drones arrived {metrics['arrived_fraction']:.0%} (mean per run); "
+            f"no confirmed track {no_track:.1%} of drone time; "
+            f"target losses {metrics['target_losses_per_uav_min']:.2f} per drone-minute")
+
+
 def cmd_run(args) -> int:
     from .plots import plot_run   # matplotlib only when a picture is drawn
 
@@ -89,6 +99,7 @@ def cmd_run(args) -> int:
     _write_json(args.out / "metrics.json", metrics)
     png = plot_run(result, args.out / "run.png")
     print(_headline(metrics))
+    print(_failure_line(metrics))
     print(f"wrote {args.out / 'metrics.json'} and {png}")
     return 0
 
@@ -103,6 +114,7 @@ def cmd_batch(args) -> int:
     metrics = run_batch(scenario, args.runs, seed, args.controller, config, workers, not args.quiet)
     _write_json(args.json, metrics)
     print(_headline(metrics))
+    print(_failure_line(metrics))
     print(f"wrote {args.json}")
     return 0
 

@@ -1,6 +1,7 @@
-"""What a run and a batch of runs measured (docs/design.md §7): collisions, arrival, separation, clearance,
-target switches and speed, computed from recorded trajectories by pure functions, and the metrics JSON
-whose keys `METRICS_KEYS` and `PER_RUN_KEYS` fix.
+"""What a run and a batch of runs measured (docs/design.md §7): collisions, arrival (of the swarm and of
+each drone), separation, clearance, why a failed run failed (`FAILURE_CLASSES`), target switches and
+losses, time without tracks and speed, computed from recorded trajectories by pure functions, and the
+metrics JSON whose keys `METRICS_KEYS` and `PER_RUN_KEYS` fix.
 
 Distances: `min_separation_m` is centre to centre between drones (bodies touch at 2·body radius);
 `min_tree_clearance_m` is from a drone's centre to the nearest trunk surface (touch at 1·body radius).
@@ -9,11 +10,12 @@ Distances: `min_separation_m` is centre to centre between drones (bodies touch a
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from statistics import NormalDist
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
+from scipy.cluster.hierarchy import fcluster, linkage
 
 from pacnav_onboard.core.compiled import kernel
 
@@ -22,9 +24,18 @@ from .world import Forest
 METRICS_KEYS = (
     "scenario", "controller", "runs", "seed", "success_rate", "success_ci95", "time_to_goal_s", "collisions",
     "runs_with_collision", "min_separation_m", "min_tree_clearance_m", "target_switches_per_uav_min",
-    "sim_time_s", "wall_time_s", "realtime_factor", "per_run",
+    "sim_time_s", "wall_time_s", "realtime_factor", "per_run", "failures", "arrived_fraction",
+    "time_fraction", "target_losses_per_uav_min",
 )
-PER_RUN_KEYS = ("seed", "success", "time_to_goal_s", "collisions", "min_separation_m", "min_tree_clearance_m")
+PER_RUN_KEYS = ("seed", "success", "time_to_goal_s", "collisions", "min_separation_m", "min_tree_clearance_m",
+                "failure", "arrived_fraction", "arrival_time_s", "time_s", "target_losses")
+
+# Why a failed run failed: the first class of `classify_failure`'s rules that applies, in this order.
+FAILURE_CLASSES = ("collision", "stragglers", "split", "stuck", "timeout_moving")
+STRAGGLERS_MIN_ARRIVED_FRACTION = 0.75   # "most arrived": at least this fraction of the drones
+STUCK_WINDOW_S = 10.0                    # motion is judged over the last this many seconds of the run
+STUCK_MAX_SPEED_M_S = 0.2                # path length over the window / window below this: not moving
+STUCK_MIN_FRACTION = 0.5                 # of the drones that never arrived
 
 _PAIR_CHUNK_ELEMENTS = 2_000_000   # bounds the memory of the vectorised all-pairs distances
 
@@ -50,6 +61,14 @@ class RunOutcome:
     collisions: tuple[CollisionEvent, ...]
     min_separation_m: float
     min_tree_clearance_m: float
+    arrival_times_s: tuple[float | None, ...] = ()   # per drone: first entry into the arrival radius
+    failure: str | None = None                        # one of FAILURE_CLASSES for a failed run
+
+    @property
+    def arrived_fraction(self) -> float:
+        """Fraction of the drones that entered the arrival radius by the end of the run."""
+        n = len(self.arrival_times_s)
+        return sum(t is not None for t in self.arrival_times_s) / n if n else 0.0
 
     @property
     def uav_uav(self) -> int:
@@ -62,7 +81,9 @@ class RunOutcome:
 
 @dataclass(frozen=True)
 class RunSummary:
-    """One run as the batch report sees it (no trajectories: cheap to send between processes)."""
+    """One run as the batch report sees it (no trajectories: cheap to send between processes). `time_s`
+    maps a condition of `recorder.conditions` to the seconds each drone spent in it; `target_losses` is
+    per drone (`recorder.PipelineRecorder`)."""
 
     seed: int
     outcome: RunOutcome
@@ -70,6 +91,8 @@ class RunSummary:
     target_switches: int
     sim_time_s: float
     wall_time_s: float
+    time_s: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
+    target_losses: tuple[int, ...] = ()
 
     def as_json(self) -> dict:
         o = self.outcome
@@ -77,6 +100,10 @@ class RunSummary:
                 "collisions": {"uav_uav": o.uav_uav, "uav_tree": o.uav_tree},
                 "min_separation_m": _finite_or_none(o.min_separation_m),
                 "min_tree_clearance_m": _finite_or_none(o.min_tree_clearance_m),
+                "failure": o.failure, "arrived_fraction": o.arrived_fraction,
+                "arrival_time_s": list(o.arrival_times_s),
+                "time_s": {k: list(v) for k, v in self.time_s.items()},
+                "target_losses": list(self.target_losses),
                 "target_switches": self.target_switches, "sim_time_s": self.sim_time_s,
                 "wall_time_s": self.wall_time_s}
 
@@ -149,6 +176,54 @@ def tree_collisions(times_s: np.ndarray, positions_m: np.ndarray, clearance_m: n
             for k, d in zip(ticks, drones)]
 
 
+def drone_arrival_ticks(positions_m: np.ndarray, goal_m, radius_m: float) -> np.ndarray:
+    """(N,) index of each drone's first instant within `radius_m` of the goal, −1 if it never was."""
+    inside = np.linalg.norm(positions_m[..., :2] - np.asarray(goal_m, dtype=float), axis=2) <= radius_m
+    return np.where(inside.any(axis=0), inside.argmax(axis=0), -1)
+
+
+def group_count(positions_m: np.ndarray, link_distance_m: float) -> int:
+    """Number of groups of the drones at `positions_m` (N, 2): single linkage, two drones are in one group
+    when a chain of drones no more than `link_distance_m` apart joins them."""
+    if len(positions_m) < 2:
+        return len(positions_m)
+    return int(fcluster(linkage(positions_m, "single"), link_distance_m, criterion="distance").max())
+
+
+def path_speeds_m_s(times_s: np.ndarray, positions_m: np.ndarray, window_s: float) -> np.ndarray:
+    """(N,) each drone's path length over the last `window_s` of the trajectory divided by the time it
+    covers (the whole run if shorter): a drone circling a trunk moves, one pinned against it does not."""
+    first = int(np.searchsorted(times_s, times_s[-1] - window_s - 1e-9))
+    span = times_s[-1] - times_s[first]
+    if span <= 0:
+        return np.zeros(positions_m.shape[1])
+    steps = np.linalg.norm(np.diff(positions_m[first:], axis=0), axis=2)
+    return steps.sum(axis=0) / span
+
+
+def classify_failure(times_s: np.ndarray, positions_m: np.ndarray, arrived: np.ndarray, collided: bool,
+                     split_distance_m: float) -> str:
+    """Why a failed run failed, from its trajectory (T, N, 2) and which drones ever arrived (N,) bool;
+    the first rule that applies:
+
+    - `collision`: some collision happened (whether or not the swarm arrived);
+    - `stragglers`: at least `STRAGGLERS_MIN_ARRIVED_FRACTION` of the drones entered the arrival radius;
+    - `split`: at the end the drones form ≥ 2 groups (`group_count`) linked at `split_distance_m` (the
+      detection range: no drone of one group can see any of another);
+    - `stuck`: at least `STUCK_MIN_FRACTION` of the drones that never arrived moved slower than
+      `STUCK_MAX_SPEED_M_S` over the last `STUCK_WINDOW_S` (`path_speeds_m_s`): pinned at trunks, or
+      holding position with nobody to follow;
+    - `timeout_moving`: the rest (one group, mostly still moving, out of time)."""
+    if collided:
+        return "collision"
+    if arrived.mean() >= STRAGGLERS_MIN_ARRIVED_FRACTION:
+        return "stragglers"
+    if group_count(positions_m[-1], split_distance_m) >= 2:
+        return "split"
+    slow = path_speeds_m_s(times_s, positions_m, STUCK_WINDOW_S)[~arrived] < STUCK_MAX_SPEED_M_S
+    return "stuck" if slow.mean() >= STUCK_MIN_FRACTION else "timeout_moving"
+
+
 def arrival_time(times_s: np.ndarray, positions_m: np.ndarray, goal_m, radius_m: float) -> float | None:
     """First time at which every drone is within `radius_m` of the goal, or None."""
     first = first_arrival(positions_m, goal_m, radius_m)
@@ -177,11 +252,25 @@ def _first_arrival(positions_m, goal_x, goal_y, radius_m):
     return -1
 
 
+def followed_drones(positions_m: np.ndarray, target_offsets_m: np.ndarray) -> np.ndarray:
+    """(T, N) index of the drone each drone followed, −1 for none: the other drone whose true position
+    (T, N, 2) is nearest the target's, which is the follower's true position plus the offset it
+    perceived (T, N, 2; NaN without a target). Track ids are the follower's own numbering, so this
+    nearest-drone mapping is the only way back to who was followed."""
+    targets = positions_m + target_offsets_m
+    distance = np.linalg.norm(targets[:, :, None, :] - positions_m[:, None, :, :], axis=3)
+    n = positions_m.shape[1]
+    distance[:, np.arange(n), np.arange(n)] = np.inf
+    return np.where(np.isnan(target_offsets_m[..., 0]), -1, distance.argmin(axis=2))
+
+
 def analyse_run(times_s: np.ndarray, positions_m: np.ndarray, forest: Forest, goal_m, arrival_radius_m: float,
-                body_radius_m: float, timeout_s: float) -> RunOutcome:
+                body_radius_m: float, timeout_s: float, split_distance_m: float = 15.0) -> RunOutcome:
     """Everything a run measured, from its trajectory: positions (T, N, 2) in the world frame at
     `times_s` (T,). Success: all drones within the arrival radius no later than the timeout, and no
-    collision of any kind during the run."""
+    collision of any kind during the run. A drone arrived when it first entered the radius, at or before
+    the timeout; a failed run gets its class (`classify_failure`, groups linked at `split_distance_m`,
+    the scenario's detection range: its default 15 m here)."""
     times_s = np.asarray(times_s, dtype=float)
     positions_m = np.asarray(positions_m, dtype=float)[..., :2]
     clearance = tree_clearance_series(forest, positions_m)
@@ -190,16 +279,24 @@ def analyse_run(times_s: np.ndarray, positions_m: np.ndarray, forest: Forest, go
     arrived = arrival_time(times_s, positions_m, goal_m, arrival_radius_m)
     if arrived is not None and arrived > timeout_s + 1e-9:
         arrived = None
-    return RunOutcome(success=arrived is not None and not events, time_to_goal_s=arrived,
+    ticks = drone_arrival_ticks(positions_m, goal_m, arrival_radius_m)
+    drone_times = [float(times_s[k]) if k >= 0 and times_s[k] <= timeout_s + 1e-9 else None for k in ticks.tolist()]
+    success = arrived is not None and not events
+    failure = None if success else classify_failure(
+        times_s, positions_m, np.array([t is not None for t in drone_times]), bool(events), split_distance_m)
+    return RunOutcome(success=success, time_to_goal_s=arrived,
                       collisions=tuple(events), min_separation_m=float(separation_series(positions_m).min()),
-                      min_tree_clearance_m=float(clearance.min()) if clearance.size else math.inf)
+                      min_tree_clearance_m=float(clearance.min()) if clearance.size else math.inf,
+                      arrival_times_s=tuple(drone_times), failure=failure)
 
 
 def summarize(runs: Sequence[RunSummary], scenario: str, controller: str, seed: int, wall_time_s: float) -> dict:
     """The metrics JSON of a batch (docs/design.md §7).
 
-    Times to goal are over successful runs only (null when none succeeded). Target switches are per
-    drone per minute of flight. `wall_time_s` is the elapsed time of the whole batch, so with several
+    Times to goal are over successful runs only (null when none succeeded). Target switches and losses
+    are per drone per minute of flight. `failures` counts the failed runs per class, `arrived_fraction`
+    is the mean over runs of the fraction of drones that arrived, `time_fraction` the share of all drone
+    time spent in each recorded condition (e.g. `no_track`). `wall_time_s` is the elapsed time of the whole batch, so with several
     workers `realtime_factor` (= sim_time_s / wall_time_s) is the batch's throughput;
     `realtime_factor_per_core` divides by the summed per-run wall times instead."""
     successes = [r for r in runs if r.outcome.success]
@@ -228,6 +325,11 @@ def summarize(runs: Sequence[RunSummary], scenario: str, controller: str, seed: 
         "wall_time_s": float(wall_time_s),
         "realtime_factor": sim_time / wall_time_s if wall_time_s > 0 else None,
         "realtime_factor_per_core": sim_time / core_time if core_time > 0 else None,
+        "failures": {c: sum(r.outcome.failure == c for r in runs) for c in FAILURE_CLASSES},
+        "arrived_fraction": float(np.mean([r.outcome.arrived_fraction for r in runs])) if runs else 0.0,
+        "time_fraction": {c: sum(sum(r.time_s.get(c, ())) for r in runs) / (60.0 * uav_minutes) if uav_minutes else 0.0
+                          for c in sorted({c for r in runs for c in r.time_s})},
+        "target_losses_per_uav_min": sum(sum(r.target_losses) for r in runs) / uav_minutes if uav_minutes else 0.0,
         "per_run": [r.as_json() for r in runs],
     }
     return metrics

@@ -1,7 +1,8 @@
 """Pictures of one run (matplotlib, Agg backend: no display needed).
 
 Left: the forest, every drone's trajectory (informed drones drawn thicker, with a star at the start),
-the goal and its arrival circle, collision marks. Right: each drone's distance to the goal and the
+the goal and its arrival circle, collision marks, and who followed whom at a few instants (an arrow from
+each follower to the drone it followed, `RunResult.followed`). Right: each drone's distance to the goal and the
 swarm's minimum separation over time, with the body-contact line and the collision times.
 """
 
@@ -22,6 +23,9 @@ from .metrics import separation_series  # noqa: E402
 from .runner import RunResult  # noqa: E402
 
 
+FOLLOW_INSTANTS = (0.2, 0.4, 0.6, 0.8)   # fractions of the run at which the arrows are drawn
+
+
 def _outcome_text(result: RunResult) -> str:
     o = result.outcome
     if o.success:
@@ -29,9 +33,28 @@ def _outcome_text(result: RunResult) -> str:
     elif o.time_to_goal_s is not None:
         head = f"arrived in {o.time_to_goal_s:.1f} s but collided"
     else:
-        head = f"no arrival within {result.sim_time_s:.0f} s"
+        head = f"failed ({o.failure}): no arrival within {result.sim_time_s:.0f} s"
+    arrived = sum(t is not None for t in o.arrival_times_s)
     return (f"{result.scenario} · {result.controller} · seed {result.seed}: {head} · "
-            f"collisions {o.uav_uav} UAV–UAV, {o.uav_tree} UAV–tree")
+            f"{arrived}/{len(o.arrival_times_s)} arrived · collisions {o.uav_uav} UAV–UAV, {o.uav_tree} UAV–tree")
+
+
+def _draw_following(ax, result: RunResult, colours) -> None:
+    """At each of FOLLOW_INSTANTS: the drones' positions (dots) and an arrow from each follower to the
+    drone it followed then, in the follower's colour; the time is written at the followers' centre."""
+    positions = result.positions_world_m
+    ticks = [int(round(f * (len(positions) - 1))) for f in FOLLOW_INSTANTS]
+    for tick, followed in zip(ticks, result.followed(ticks)):
+        p = positions[tick]
+        ax.plot(*p.T, marker="o", markersize=3, color="black", linestyle="none")
+        followers = np.flatnonzero(followed >= 0)
+        ax.quiver(*p[followers].T, *(p[followed[followers]] - p[followers]).T, color=colours[followers],
+                  angles="xy", scale_units="xy", scale=1, width=0.003, headwidth=5, headlength=6, zorder=4)
+        if len(followers):
+            ax.annotate(f"{result.times_s[tick]:.0f} s", p[followers].mean(axis=0), fontsize=8, fontweight="bold",
+                        ha="center", va="center", bbox=dict(boxstyle="round,pad=0.15", fc="white", alpha=0.7))
+    ax.plot([], [], color="grey", marker=r"$\rightarrow$", markersize=12, linestyle="none",
+            label=f"follows (at {', '.join(f'{result.times_s[k]:.0f}' for k in ticks)} s)")
 
 
 def plot_run(result: RunResult, path: str | Path) -> Path:
@@ -67,6 +90,8 @@ def plot_run(result: RunResult, path: str | Path) -> Path:
         for k, e in enumerate(events):   # several drones may hit the same trunk: stack the times
             ax.annotate(f"{e.t_s:.1f} s", e.position_m, xytext=(8, 8 - 9 * k), textcoords="offset points",
                         fontsize=7, color=colour)
+    if result.target_offsets_m is not None:
+        _draw_following(ax, result, colours)
     low = np.minimum(0.0, positions.reshape(-1, 2).min(axis=0) - 1.0)     # the arena, or more if drones left it
     high = np.maximum(forest.size_m, positions.reshape(-1, 2).max(axis=0) + 1.0)
     ax.set_xlim(low[0], high[0])

@@ -5,8 +5,10 @@ local frame (origin at its take-off point, plus odometry drift when configured),
 its scans. Informed drones get the goal in their own local frame. No ground truth reaches a pipeline.
 
 Per tick of `run.dt_s`: sensors that are due fire (each at its own rate), every pipeline steps once, the
-fleet's dynamics advance. The trajectory is recorded in a preallocated array; collisions, separation and
-clearance are measured afterwards from it (`metrics.analyse_run`). The episode ends when every drone is
+fleet's dynamics advance. The trajectory is recorded in a preallocated array; collisions, separation,
+clearance, arrival and the failure class are measured afterwards from it (`metrics.analyse_run`). Each
+pipeline's diagnostics go to a `recorder.PipelineRecorder` (time without tracks, target switches and
+losses, where each target was). The episode ends when every drone is
 within the arrival radius of the goal, or at the timeout.
 
 Random streams are independent children of the run's seed (world, detections, LiDAR, odometry), so
@@ -31,7 +33,8 @@ from pacnav_onboard.config.settings import OnboardConfig
 
 from . import sensors
 from pacnav_onboard.core.planning.baselines import make_navigator
-from .metrics import RunOutcome, RunSummary, analyse_run, first_arrival, summarize
+from .metrics import RunOutcome, RunSummary, analyse_run, first_arrival, followed_drones, summarize
+from .recorder import PipelineRecorder
 from .scenario import Scenario
 from .vehicles import FleetState, VehicleParams, step_fleet
 from .world import World, make_world
@@ -52,14 +55,25 @@ class RunResult:
     target_switches: np.ndarray      # (N,) per drone
     outcome: RunOutcome
     wall_time_s: float               # the whole episode: world, pipelines, loop and analysis
+    # (T, N, 2) each drone's target minus its own position as it perceived them (NaN: no target), see
+    # recorder.PipelineRecorder; None when not recorded (the full stack's services keep theirs)
+    target_offsets_m: np.ndarray | None = None
+    time_s: dict = dataclasses.field(default_factory=dict)   # condition → per-drone seconds
+    target_losses: np.ndarray | None = None                  # (N,) per drone
+
+    def followed(self, ticks) -> np.ndarray:
+        """(len(ticks), N) who followed whom at these ticks (`metrics.followed_drones`), −1 for none."""
+        ticks = np.asarray(ticks, dtype=int)
+        return followed_drones(self.positions_world_m[ticks], self.target_offsets_m[ticks])
 
     @property
     def sim_time_s(self) -> float:
         return float(self.times_s[-1])
 
     def summary(self) -> RunSummary:
+        losses = () if self.target_losses is None else tuple(self.target_losses.tolist())
         return RunSummary(self.seed, self.outcome, len(self.world.informed), int(self.target_switches.sum()),
-                          self.sim_time_s, self.wall_time_s)
+                          self.sim_time_s, self.wall_time_s, self.time_s, losses)
 
 
 def drone_config(base: OnboardConfig, scenario: Scenario, world: World, drone: int) -> OnboardConfig:
@@ -104,7 +118,7 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
     times = np.arange(ticks + 1) * dt
     trajectory = np.empty((ticks + 1, n, 2))
     trajectory[0] = fleet.positions_world_m[:, :2]
-    switches = [0] * n
+    recorder = PipelineRecorder(n, ticks + 1, dt)
     detection_clock = sensors.SensorClock(scenario.sensors.detections.rate_hz)
     lidar_clock = sensors.SensorClock(scenario.sensors.lidar.rate_hz)
     no_frames: list[DetectionFrame] = []
@@ -130,7 +144,7 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
             out = pipeline.step(OwnState(t, local, velocity, yaw), own_frames, scan, t)
             commands.append(out.command.velocity_enu_m_s)
             yaw_commands.append(out.command.yaw_rad)
-            switches[i] += out.diagnostics.target_switched
+            recorder.record(k, i, out.diagnostics, local)
         frames = no_detections
         fleet = step_fleet(fleet, commands, yaw_commands, dt, params, odometry_rng)
         trajectory[k + 1] = fleet.positions_world_m[:, :2]
@@ -140,9 +154,10 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
 
     times, trajectory = times[:last + 1], trajectory[:last + 1]
     outcome = analyse_run(times, trajectory, world.forest, goal, radius, scenario.swarm.body_radius_m,
-                          scenario.run.timeout_s)
+                          scenario.run.timeout_s, detection_spec.range_m)
     return RunResult(scenario.name, controller, seed, world, radius, scenario.swarm.body_radius_m, times,
-                     trajectory, np.array(switches, dtype=np.int64), outcome, time.perf_counter() - started)
+                     trajectory, recorder.switches, outcome, time.perf_counter() - started,
+                     recorder.target_offsets_m[:last + 1], recorder.times(), recorder.losses)
 
 
 def run_summary(seed: int, scenario: Scenario, controller: str | None = None,
