@@ -1,5 +1,6 @@
-"""Metrics on hand-made trajectories: collisions (onsets), arrival, separation, clearance, and the batch
-metrics JSON with every docs/design.md §7 key; Wilson interval numbers."""
+"""Metrics on hand-made trajectories: collisions (onsets), arrival (of the swarm and per drone),
+separation, clearance, the failure classes at their thresholds, who followed whom, and the batch metrics
+JSON with every docs/design.md §7 key; Wilson interval numbers."""
 
 import json
 
@@ -7,8 +8,8 @@ import numpy as np
 import pytest
 
 from sim_bridge.metrics import (
-    METRICS_KEYS, PER_RUN_KEYS, RunOutcome, RunSummary, analyse_run, arrival_time, rising_edges,
-    separation_series, summarize, wilson_interval,
+    METRICS_KEYS, PER_RUN_KEYS, STUCK_WINDOW_S, RunOutcome, RunSummary, analyse_run, arrival_time, classify_failure,
+    followed_drones, group_count, path_speeds_m_s, rising_edges, separation_series, summarize, wilson_interval,
 )
 from sim_bridge.world import Forest
 
@@ -133,4 +134,132 @@ def test_time_to_goal_is_null_without_successes_and_json_stays_strict():
     m = summarize([summary(0, False, clear=float("inf"))], "open", "boids", 7, wall_time_s=1.0)
     assert m["time_to_goal_s"] is None and m["success_rate"] == 0.0
     assert m["min_tree_clearance_m"] is None            # no trees: no clearance
+    json.dumps(m, allow_nan=False)
+
+
+# --- failure analysis: arrival per drone, groups, motion, the failure class -----------------------------
+
+def test_each_drone_arrives_at_its_first_entry_and_only_before_the_timeout():
+    goal = np.array([10.0, 0.0])
+    positions = np.array([[[0, 0], [0, 1], [0, 5]],
+                          [[9, 0], [0, 1], [0, 5]],      # drone 0 enters at t = 1
+                          [[5, 0], [9, 1], [0, 5]],      # 0 leaves again, 1 enters at t = 2
+                          [[9, 0], [9, 0], [0, 5]]], dtype=float)
+    times = np.arange(4.0)
+    out = analyse_run(times, positions, NO_TREES, goal, 2.0, BODY, 10.0)
+    assert out.arrival_times_s == (1.0, 2.0, None)
+    assert out.arrived_fraction == pytest.approx(2 / 3)
+    assert out.failure is not None and not out.success
+    cut = analyse_run(times, positions, NO_TREES, goal, 2.0, BODY, 1.5)
+    assert cut.arrival_times_s == (1.0, None, None)
+
+
+def test_group_count_links_chains_within_the_distance():
+    line = np.array([[0, 0], [10, 0], [20, 0], [45, 0]], dtype=float)   # a chain of 10 m links, then 25 m
+    assert group_count(line, 10.0) == 2
+    assert group_count(line, 9.9) == 4
+    assert group_count(line, 25.0) == 1
+    assert group_count(line[:1], 1.0) == 1
+
+
+def test_path_speed_is_the_path_length_over_the_last_window():
+    times = np.arange(0, 30.05, 0.05)
+    x = np.where(times < 20.0, times, 20.0 + 0.5 * (times - 20.0))   # 1 m/s, then 0.5 m/s for the last 10 s
+    circling = np.column_stack([np.cos(times), np.sin(times)])        # radius 1 m at 1 rad/s
+    positions = np.stack([np.column_stack([x, 0 * x]), circling], axis=1)
+    assert path_speeds_m_s(times, positions, 10.0) == pytest.approx([0.5, 1.0], rel=1e-3)
+    assert path_speeds_m_s(times[:41], positions[:41], 10.0) == pytest.approx([1.0, 1.0], rel=1e-3)  # shorter run
+
+
+def swarm(last_window_speeds, offsets_m=None, before_speed=1.0, duration_s=40.0, dt=0.05):
+    """Drones 1 m apart along x flying +y at `before_speed`, then each at its own speed over the last
+    STUCK_WINDOW_S; `offsets_m` (N, 2) shifts drones (to split the swarm)."""
+    speeds = np.asarray(last_window_speeds, dtype=float)
+    times = np.arange(0, duration_s + dt / 2, dt)
+    window_start = duration_s - STUCK_WINDOW_S
+    y = np.where(times[:, None] < window_start, before_speed * times[:, None],
+                 before_speed * window_start + speeds * (times[:, None] - window_start))
+    positions = np.stack([np.broadcast_to(np.arange(len(speeds), dtype=float), y.shape), y], axis=2)
+    if offsets_m is not None:
+        positions = positions + np.asarray(offsets_m, dtype=float)
+    return times, positions
+
+
+NONE_ARRIVED = np.zeros(8, dtype=bool)
+
+
+def test_a_collision_is_the_class_whatever_else_happened():
+    times, positions = swarm([0.0] * 8)
+    assert classify_failure(times, positions, np.ones(8, dtype=bool), True, 15.0) == "collision"
+    assert classify_failure(times, positions, np.ones(8, dtype=bool), False, 15.0) == "stragglers"
+
+
+def test_stragglers_need_three_quarters_arrived():
+    far = np.zeros((8, 2))
+    far[6:, 0] = 100.0                          # the two (or three) left behind are far from the rest
+    times, positions = swarm([1.0] * 8, far)
+    six = np.array([True] * 6 + [False] * 2)
+    assert classify_failure(times, positions, six, False, 15.0) == "stragglers"          # 6/8 = 0.75
+    five = np.array([True] * 5 + [False] * 3)
+    assert classify_failure(times, positions, five, False, 15.0) == "split"              # 5/8: groups apart
+
+
+def test_split_needs_groups_farther_apart_than_the_link_distance():
+    # drones 0..3 and 4..7 are 1 m apart within each half; the halves' nearest members 1 m + shift apart
+    for shift, expected in ((14.1, "split"), (13.9, "timeout_moving")):
+        offsets = np.zeros((8, 2))
+        offsets[4:, 0] = shift
+        times, positions = swarm([1.0] * 8, offsets)
+        assert classify_failure(times, positions, NONE_ARRIVED, False, 15.0) == expected
+
+
+@pytest.mark.parametrize("speed, expected", [(0.19, "stuck"), (0.21, "timeout_moving")])
+def test_stuck_is_slower_than_the_threshold_over_the_last_window(speed, expected):
+    times, positions = swarm([speed] * 8)            # 1 m/s before the window: only the window counts
+    assert classify_failure(times, positions, NONE_ARRIVED, False, 15.0) == expected
+
+
+def test_stuck_needs_half_of_the_drones_that_never_arrived():
+    times, positions = swarm([0.0] * 4 + [1.0] * 4)
+    assert classify_failure(times, positions, NONE_ARRIVED, False, 15.0) == "stuck"             # 4 of 8
+    times, positions = swarm([0.0] * 3 + [1.0] * 5)
+    assert classify_failure(times, positions, NONE_ARRIVED, False, 15.0) == "timeout_moving"    # 3 of 8
+    # two arrived drones hovering do not count: 2 of the 6 left behind are slow
+    times, positions = swarm([0.0] * 4 + [1.0] * 4)
+    arrived = np.array([True] * 2 + [False] * 6)
+    assert classify_failure(times, positions, arrived, False, 15.0) == "timeout_moving"
+
+
+def test_analyse_run_links_groups_at_the_given_distance():
+    offsets = np.zeros((8, 2))
+    offsets[4:, 0] = 10.0
+    times, positions = swarm([1.0] * 8, offsets)
+    far_goal = (500.0, 500.0)
+    assert analyse_run(times, positions, NO_TREES, far_goal, 1.0, BODY, 60.0, split_distance_m=8.0).failure == "split"
+    assert analyse_run(times, positions, NO_TREES, far_goal, 1.0, BODY, 60.0,
+                       split_distance_m=12.0).failure == "timeout_moving"
+    assert analyse_run(times, positions, NO_TREES, positions[-1].mean(axis=0), 100.0, BODY, 60.0).failure is None
+
+
+def test_followed_drone_is_the_other_drone_nearest_the_perceived_target():
+    positions = np.array([[[0, 0], [3, 0], [0, 4]]], dtype=float)
+    offsets = np.array([[[2.6, 0.3], [np.nan, np.nan], [0.2, -3.5]]])   # 0 → near 1, 2 → near 0, 1 none
+    assert followed_drones(positions, offsets).tolist() == [[1, -1, 0]]
+    at_self = np.array([[[0.0, 0.0], [np.nan, np.nan], [np.nan, np.nan]]])
+    assert followed_drones(positions, at_self).tolist() == [[1, -1, -1]]   # never itself: the nearest other
+
+
+def test_summarize_counts_failures_arrivals_and_per_drone_tallies():
+    def run(seed, failure, arrived, no_track, losses):
+        outcome = RunOutcome(failure is None, 7.0 if failure is None else None, (), 2.0, 1.0, arrived, failure)
+        return RunSummary(seed, outcome, 2, 0, 60.0, 1.0, {"no_track": no_track}, losses)
+    runs = [run(0, "split", (10.0, None), (6.0, 0.0), (1, 0)), run(1, "split", (None, None), (0.0, 12.0), (0, 2)),
+            run(2, "stuck", (5.0, 7.0), (0.0, 0.0), (0, 0)), run(3, None, (5.0, 7.0), (3.0, 3.0), (1, 0))]
+    m = summarize(runs, "harsh", "pacnav", 3000, wall_time_s=1.0)
+    assert m["failures"] == {"collision": 0, "stragglers": 0, "split": 2, "stuck": 1, "timeout_moving": 0}
+    assert m["arrived_fraction"] == pytest.approx((0.5 + 0 + 1 + 1) / 4)
+    assert m["time_fraction"] == {"no_track": pytest.approx(24.0 / (4 * 2 * 60.0))}
+    assert m["target_losses_per_uav_min"] == pytest.approx(4 / (4 * 2))
+    assert m["per_run"][0]["failure"] == "split" and m["per_run"][0]["arrival_time_s"] == [10.0, None]
+    assert m["per_run"][1]["time_s"] == {"no_track": [0.0, 12.0]} and m["per_run"][1]["target_losses"] == [0, 2]
     json.dumps(m, allow_nan=False)

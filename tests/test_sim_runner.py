@@ -138,13 +138,17 @@ def test_batch_in_worker_processes_matches_in_process(tmp_path):
         assert {k: a[k] for k in PER_RUN_KEYS} == {k: b[k] for k in PER_RUN_KEYS}
 
 
-def test_batch_command_writes_the_metrics_json(tmp_path):
+def test_batch_command_writes_the_metrics_json(tmp_path, capsys):
     out = tmp_path / "m.json"
     args = ["batch", "--scenario", str(SMALL), "--runs", "1", "--controller", "nearest", "--seed", "2",
             "--json", str(out), "--quiet"]
     assert main(args) == 0
     metrics = json.loads(out.read_text())
     assert metrics["controller"] == "nearest" and metrics["runs"] == 1 and metrics["seed"] == 2
+    failure = metrics["per_run"][0]["failure"]
+    printed = capsys.readouterr().out
+    assert "failed runs by class: collision " in printed
+    assert (failure is None) == (f"{failure} 1" not in printed)
 
 
 def test_identified_detections_and_odometry_drift_run(monkeypatch):
@@ -162,3 +166,32 @@ def test_identified_detections_and_odometry_drift_run(monkeypatch):
     identities = np.concatenate(states)
     assert len(identities) and np.all((identities >= 0) & (identities < 4))
     assert result.times_s[-1] == pytest.approx(1.0)
+
+
+def test_the_runner_records_each_pipelines_diagnostics(monkeypatch):
+    without_tracks, targets = {}, {}
+
+    class Spy(Pipeline):
+        def step(self, own_state, detection_frames, scan, now_s):
+            out = super().step(own_state, detection_frames, scan, now_s)
+            key = self.goal_enu_m is not None, id(self)
+            without_tracks[key] = without_tracks.get(key, 0) + (out.diagnostics.track_count == 0)
+            targets.setdefault(key, []).append(out.diagnostics.target_id)
+            return out
+
+    monkeypatch.setattr(runner, "Pipeline", Spy)
+    s = short(3.0)
+    result = run_episode(s, seed=3)
+    order = list(without_tracks)                       # pipelines in drone order (dicts keep insertion)
+    assert result.time_s["no_track"] == pytest.approx([without_tracks[k] * 0.05 for k in order])
+    assert [informed for informed, _ in order] == result.world.informed.tolist()
+    followed = result.followed(np.arange(len(result.times_s) - 1))
+    for i, key in enumerate(order):
+        has_target = np.array([t is not None for t in targets[key]])
+        assert np.array_equal(followed[:, i] >= 0, has_target)
+        assert not np.any(followed[:, i] == i)
+        if result.world.informed[i]:
+            assert not has_target.any()
+    assert (followed >= 0).sum() > 10                  # followers had targets for a while
+    assert result.target_losses.shape == (4,) and result.summary().target_losses == tuple(result.target_losses)
+    assert np.isnan(result.target_offsets_m[-1]).all()  # no pipeline steps at the final instant
