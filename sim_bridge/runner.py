@@ -23,12 +23,13 @@ import multiprocessing
 import time
 from dataclasses import dataclass
 from functools import partial
+from typing import Callable
 
 import numpy as np
 from tqdm import tqdm
 
 from pacnav_onboard.core.messages import DetectionFrame, OwnState, Scan
-from pacnav_onboard.core.pipeline import Pipeline
+from pacnav_onboard.core.pipeline import Diagnostics, Pipeline
 from pacnav_onboard.config.settings import OnboardConfig
 
 from . import sensors
@@ -38,6 +39,10 @@ from .recorder import PipelineRecorder
 from .scenario import Scenario
 from .vehicles import FleetState, VehicleParams, step_fleet
 from .world import World, make_world
+
+
+# (world, t_s, true positions (N, 3), true yaws (N,), own local positions (N, 3), diagnostics per drone)
+Probe = Callable[[World, float, np.ndarray, np.ndarray, np.ndarray, list[Diagnostics]], None]
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,9 +99,12 @@ def vehicle_params(scenario: Scenario) -> VehicleParams:
 
 
 def run_episode(scenario: Scenario, seed: int | None = None, controller: str | None = None,
-                config: OnboardConfig | None = None) -> RunResult:
+                config: OnboardConfig | None = None, probe: Probe | None = None) -> RunResult:
     """Fly one episode. `seed` defaults to the scenario's, `controller` to its [controller] name, `config`
-    (the onboard config every drone starts from) to the onboard defaults."""
+    (the onboard config every drone starts from) to the onboard defaults. `probe`, if given, is called
+    after the pipelines' step of every tick with the world, the time, the true positions (N, 3) and yaws
+    (N,) in the world frame, each drone's own local position (N, 3) and the pipelines' diagnostics: for
+    measurements against ground truth (benchmarks/track_continuity.py) that the metrics do not need."""
     started = time.perf_counter()
     seed = scenario.seed if seed is None else seed
     controller = scenario.controller.name if controller is None else controller
@@ -138,6 +146,7 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
             # The pipeline keeps using a scan until a newer one arrives, as the service hands it over.
             scans = sensors.scan(forest, positions, yaws, body_radius, lidar_spec, t, lidar_rng)
         commands, yaw_commands = [], []   # the pipelines' commands, made one (N, 3) array by step_fleet
+        diagnostics: list[Diagnostics] = []
         states = zip(fleet.local_positions_enu_m(), fleet.velocities_world_m_s, yaws.tolist())
         for i, (pipeline, (local, velocity, yaw), own_frames, scan) in enumerate(
                 zip(pipelines, states, frames, scans)):
@@ -145,6 +154,9 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
             commands.append(out.command.velocity_enu_m_s)
             yaw_commands.append(out.command.yaw_rad)
             recorder.record(k, i, out.diagnostics, local)
+            diagnostics.append(out.diagnostics)
+        if probe is not None:
+            probe(world, t, positions, yaws, fleet.local_positions_enu_m(), diagnostics)
         frames = no_detections
         fleet = step_fleet(fleet, commands, yaw_commands, dt, params, odometry_rng)
         trajectory[k + 1] = fleet.positions_world_m[:, :2]
