@@ -8,8 +8,8 @@ Per tick of `run.dt_s`: sensors that are due fire (each at its own rate), every 
 fleet's dynamics advance. The trajectory is recorded in a preallocated array; collisions, separation,
 clearance, arrival and the failure class are measured afterwards from it (`metrics.analyse_run`). Each
 pipeline's diagnostics go to a `recorder.PipelineRecorder` (time without tracks, target switches and
-losses, where each target was). The episode ends when every drone is
-within the arrival radius of the goal, or at the timeout.
+losses, where each target was). The episode ends when every drone is within the arrival radius of the
+goal, or at the timeout.
 
 Random streams are independent children of the run's seed (world, detections, LiDAR, odometry), so
 changing one sensor's settings does not reshuffle the others' noise.
@@ -104,7 +104,7 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
     (the onboard config every drone starts from) to the onboard defaults. `probe`, if given, is called
     after the pipelines' step of every tick with the world, the time, the true positions (N, 3) and yaws
     (N,) in the world frame, each drone's own local position (N, 3) and the pipelines' diagnostics: for
-    measurements against ground truth (benchmarks/track_continuity.py) that the metrics do not need."""
+    measurements against ground truth that the metrics do not need (`continuity.ContinuityProbe`)."""
     started = time.perf_counter()
     seed = scenario.seed if seed is None else seed
     controller = scenario.controller.name if controller is None else controller

@@ -195,3 +195,16 @@ def test_the_runner_records_each_pipelines_diagnostics(monkeypatch):
     assert (followed >= 0).sum() > 10                  # followers had targets for a while
     assert result.target_losses.shape == (4,) and result.summary().target_losses == tuple(result.target_losses)
     assert np.isnan(result.target_offsets_m[-1]).all()  # no pipeline steps at the final instant
+
+
+def test_the_probe_sees_the_true_state_and_every_pipelines_diagnostics_each_tick():
+    seen = []
+
+    def probe(world, t_s, positions, yaws, local, diagnostics):
+        seen.append((t_s, positions[:, :2].copy(), yaws.copy(), local.copy(), len(diagnostics)))
+
+    result = run_episode(short(1.0), seed=2, probe=probe)
+    assert [t for t, *_ in seen] == pytest.approx(result.times_s[:-1].tolist())
+    for k, (_, positions, yaws, local, count) in enumerate(seen):
+        assert np.array_equal(positions, result.positions_world_m[k]) and count == 4
+        assert np.allclose(local[:, :2], positions - result.world.start_positions_m)   # no drift here
