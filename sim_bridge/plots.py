@@ -52,7 +52,7 @@ def _draw_following(ax, result: RunResult, colours) -> None:
                   angles="xy", scale_units="xy", scale=1, width=0.003, headwidth=5, headlength=6, zorder=4)
         if len(followers):
             ax.annotate(f"{result.times_s[tick]:.0f} s", p[followers].mean(axis=0), fontsize=8, fontweight="bold",
-                        ha="center", va="center", bbox=dict(boxstyle="round,pad=0.15", fc="white", alpha=0.7))
+                        ha="center", va="center", zorder=5, bbox=dict(boxstyle="round,pad=0.15", fc="white", alpha=0.8))
     ax.plot([], [], color="grey", marker=r"$\rightarrow$", markersize=12, linestyle="none",
             label=f"follows (at {', '.join(f'{result.times_s[k]:.0f}' for k in ticks)} s)")
 
