@@ -296,9 +296,9 @@ def summarize(runs: Sequence[RunSummary], scenario: str, controller: str, seed: 
     Times to goal are over successful runs only (null when none succeeded). Target switches and losses
     are per drone per minute of flight. `failures` counts the failed runs per class, `arrived_fraction`
     is the mean over runs of the fraction of drones that arrived, `time_fraction` the share of all drone
-    time spent in each recorded condition (e.g. `no_track`). `wall_time_s` is the elapsed time of the whole batch, so with several
-    workers `realtime_factor` (= sim_time_s / wall_time_s) is the batch's throughput;
-    `realtime_factor_per_core` divides by the summed per-run wall times instead."""
+    time spent in each recorded condition (e.g. `no_track`). `wall_time_s` is the elapsed time of the
+    whole batch, so with several workers `realtime_factor` (= sim_time_s / wall_time_s) is the batch's
+    throughput; `realtime_factor_per_core` divides by the summed per-run wall times instead."""
     successes = [r for r in runs if r.outcome.success]
     times = np.array([r.outcome.time_to_goal_s for r in successes], dtype=float)
     sim_time = float(sum(r.sim_time_s for r in runs))

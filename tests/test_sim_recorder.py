@@ -64,7 +64,8 @@ def test_a_target_named_without_a_track_is_lost_once():
 
 def test_target_offsets_are_the_tracks_position_minus_the_own_one():
     recorder = PipelineRecorder(2, 2, DT)
-    recorder.record(0, 0, diagnostics({1: (5, 1), 2: (0, 5)}, 2, target_enu_m=np.array([9.0, 9.0])), np.array([1.0, 1.0, 2.0]))
+    recorder.record(0, 0, diagnostics({1: (5, 1), 2: (0, 5)}, 2, target_enu_m=np.array([9.0, 9.0])),
+                    np.array([1.0, 1.0, 2.0]))
     recorder.record(0, 1, diagnostics({1: (5, 1)}), np.zeros(3))
     assert recorder.target_offsets_m[0, 0].tolist() == [-1.0, 4.0]      # the track, not the history sample
     assert np.isnan(recorder.target_offsets_m[0, 1]).all() and np.isnan(recorder.target_offsets_m[1]).all()
