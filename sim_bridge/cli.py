@@ -85,7 +85,9 @@ def _failure_line(metrics: dict) -> str:
     no_track = metrics["time_fraction"].get("no_track", 0.0)
     return (f"  failed runs by class: {failures}; drones arrived {metrics['arrived_fraction']:.0%} (mean per run); "
             f"no confirmed track {no_track:.1%} of drone time; "
-            f"target losses {metrics['target_losses_per_uav_min']:.2f} per drone-minute")
+            f"per drone-minute: target losses {metrics['target_losses_per_uav_min']:.2f}, switches forced by "
+            f"the target's track ending {metrics['forced_switches_per_uav_min']:.2f} of "
+            f"{metrics['target_switches_per_uav_min']:.2f}")
 
 
 def cmd_run(args) -> int:

@@ -25,10 +25,11 @@ METRICS_KEYS = (
     "scenario", "controller", "runs", "seed", "success_rate", "success_ci95", "time_to_goal_s", "collisions",
     "runs_with_collision", "min_separation_m", "min_tree_clearance_m", "target_switches_per_uav_min",
     "sim_time_s", "wall_time_s", "realtime_factor", "per_run", "failures", "arrived_fraction",
-    "time_fraction", "target_losses_per_uav_min",
+    "time_fraction", "target_losses_per_uav_min", "forced_switches_per_uav_min",
 )
 PER_RUN_KEYS = ("seed", "success", "time_to_goal_s", "collisions", "min_separation_m", "min_tree_clearance_m",
-                "failure", "arrived_fraction", "arrival_time_s", "time_s", "target_losses")
+                "failure", "arrived_fraction", "arrival_time_s", "time_s", "target_losses",
+                "forced_switches")
 
 # Why a failed run failed: the first class of `classify_failure`'s rules that applies, in this order.
 FAILURE_CLASSES = ("collision", "stragglers", "split", "stuck", "timeout_moving")
@@ -82,8 +83,8 @@ class RunOutcome:
 @dataclass(frozen=True)
 class RunSummary:
     """One run as the batch report sees it (no trajectories: cheap to send between processes). `time_s`
-    maps a condition of `recorder.conditions` to the seconds each drone spent in it; `target_losses` is
-    per drone (`recorder.PipelineRecorder`)."""
+    maps a condition of `recorder.conditions` to the seconds each drone spent in it; `target_losses` and
+    `forced_switches` are per drone (`recorder.PipelineRecorder`)."""
 
     seed: int
     outcome: RunOutcome
@@ -93,6 +94,7 @@ class RunSummary:
     wall_time_s: float
     time_s: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
     target_losses: tuple[int, ...] = ()
+    forced_switches: tuple[int, ...] = ()
 
     def as_json(self) -> dict:
         o = self.outcome
@@ -103,7 +105,7 @@ class RunSummary:
                 "failure": o.failure, "arrived_fraction": o.arrived_fraction,
                 "arrival_time_s": list(o.arrival_times_s),
                 "time_s": {k: list(v) for k, v in self.time_s.items()},
-                "target_losses": list(self.target_losses),
+                "target_losses": list(self.target_losses), "forced_switches": list(self.forced_switches),
                 "target_switches": self.target_switches, "sim_time_s": self.sim_time_s,
                 "wall_time_s": self.wall_time_s}
 
@@ -293,10 +295,10 @@ def analyse_run(times_s: np.ndarray, positions_m: np.ndarray, forest: Forest, go
 def summarize(runs: Sequence[RunSummary], scenario: str, controller: str, seed: int, wall_time_s: float) -> dict:
     """The metrics JSON of a batch (docs/design.md §7).
 
-    Times to goal are over successful runs only (null when none succeeded). Target switches and losses
-    are per drone per minute of flight. `failures` counts the failed runs per class, `arrived_fraction`
-    is the mean over runs of the fraction of drones that arrived, `time_fraction` the share of all drone
-    time spent in each recorded condition (e.g. `no_track`). `wall_time_s` is the elapsed time of the
+    Times to goal are over successful runs only (null when none succeeded). Target switches, losses
+    and forced switches are per drone per minute of flight. `failures` counts the failed runs per
+    class, `arrived_fraction` is the mean over runs of the fraction of drones that arrived,
+    `time_fraction` the share of all drone time spent in each recorded condition (e.g. `no_track`). `wall_time_s` is the elapsed time of the
     whole batch, so with several workers `realtime_factor` (= sim_time_s / wall_time_s) is the batch's
     throughput; `realtime_factor_per_core` divides by the summed per-run wall times instead."""
     successes = [r for r in runs if r.outcome.success]
@@ -330,6 +332,8 @@ def summarize(runs: Sequence[RunSummary], scenario: str, controller: str, seed: 
         "time_fraction": {c: sum(sum(r.time_s.get(c, ())) for r in runs) / (60.0 * uav_minutes) if uav_minutes else 0.0
                           for c in sorted({c for r in runs for c in r.time_s})},
         "target_losses_per_uav_min": sum(sum(r.target_losses) for r in runs) / uav_minutes if uav_minutes else 0.0,
+        "forced_switches_per_uav_min": (sum(sum(r.forced_switches) for r in runs) / uav_minutes
+                                        if uav_minutes else 0.0),
         "per_run": [r.as_json() for r in runs],
     }
     return metrics

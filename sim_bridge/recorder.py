@@ -28,8 +28,9 @@ class PipelineRecorder:
     A target loss is counted at tick k when the drone followed track X at k−1 (X its target and one of
     its confirmed tracks), X is not among its confirmed tracks at k (the tracker deleted it or no longer
     reports it), and the navigator did not switch to another track at k (`Diagnostics.target_switched`).
-    X vanishing while the navigator picks Y in the same tick is a switch, not a loss; a target taken up
-    again after a loss counts as a switch when it is another track (the pipeline compares with the last
+    X vanishing while the navigator picks Y in the same tick is a switch, not a loss, but is counted
+    apart as a forced switch (the other switches are the navigator's choice); a target taken up again
+    after a loss counts as a switch when it is another track (the pipeline compares with the last
     target it had)."""
 
     def __init__(self, drones: int, ticks: int, dt_s: float) -> None:
@@ -37,6 +38,7 @@ class PipelineRecorder:
         self.time_s: dict[str, np.ndarray] = {}
         self.switches = np.zeros(drones, dtype=np.int64)
         self.losses = np.zeros(drones, dtype=np.int64)
+        self.forced_switches = np.zeros(drones, dtype=np.int64)
         # (T, N, 2) followed track's position minus the follower's own, local ENU (axes = world's); NaN: none
         self.target_offsets_m = np.full((ticks, drones, 2), np.nan)
         self._followed: list[int | None] = [None] * drones
@@ -49,8 +51,11 @@ class PipelineRecorder:
         self.switches[drone] += d.target_switched
         ids = d.tracks.track_ids
         previous = self._followed[drone]
-        if previous is not None and previous not in ids and not d.target_switched:
-            self.losses[drone] += 1
+        if previous is not None and previous not in ids:
+            if d.target_switched:
+                self.forced_switches[drone] += 1
+            else:
+                self.losses[drone] += 1
         tracked = d.target_id is not None and d.target_id in ids
         self._followed[drone] = d.target_id if tracked else None
         if d.target_id is not None:

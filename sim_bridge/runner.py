@@ -65,6 +65,7 @@ class RunResult:
     target_offsets_m: np.ndarray | None = None
     time_s: dict = dataclasses.field(default_factory=dict)   # condition → per-drone seconds
     target_losses: np.ndarray | None = None                  # (N,) per drone
+    forced_switches: np.ndarray | None = None                # (N,) per drone
 
     def followed(self, ticks) -> np.ndarray:
         """(len(ticks), N) who followed whom at these ticks (`metrics.followed_drones`), −1 for none."""
@@ -76,9 +77,9 @@ class RunResult:
         return float(self.times_s[-1])
 
     def summary(self) -> RunSummary:
-        losses = () if self.target_losses is None else tuple(self.target_losses.tolist())
+        losses, forced = (() if v is None else tuple(v.tolist()) for v in (self.target_losses, self.forced_switches))
         return RunSummary(self.seed, self.outcome, len(self.world.informed), int(self.target_switches.sum()),
-                          self.sim_time_s, self.wall_time_s, self.time_s, losses)
+                          self.sim_time_s, self.wall_time_s, self.time_s, losses, forced)
 
 
 def drone_config(base: OnboardConfig, scenario: Scenario, world: World, drone: int) -> OnboardConfig:
@@ -169,7 +170,8 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
                           scenario.run.timeout_s, detection_spec.range_m)
     return RunResult(scenario.name, controller, seed, world, radius, scenario.swarm.body_radius_m, times,
                      trajectory, recorder.switches, outcome, time.perf_counter() - started,
-                     recorder.target_offsets_m[:last + 1], recorder.times(), recorder.losses)
+                     recorder.target_offsets_m[:last + 1], recorder.times(), recorder.losses,
+                     recorder.forced_switches)
 
 
 def run_summary(seed: int, scenario: Scenario, controller: str | None = None,

@@ -252,7 +252,7 @@ def test_followed_drone_is_the_other_drone_nearest_the_perceived_target():
 def test_summarize_counts_failures_arrivals_and_per_drone_tallies():
     def run(seed, failure, arrived, no_track, losses):
         outcome = RunOutcome(failure is None, 7.0 if failure is None else None, (), 2.0, 1.0, arrived, failure)
-        return RunSummary(seed, outcome, 2, 0, 60.0, 1.0, {"no_track": no_track}, losses)
+        return RunSummary(seed, outcome, 2, 3, 60.0, 1.0, {"no_track": no_track}, losses, (1, 1))
     runs = [run(0, "split", (10.0, None), (6.0, 0.0), (1, 0)), run(1, "split", (None, None), (0.0, 12.0), (0, 2)),
             run(2, "stuck", (5.0, 7.0), (0.0, 0.0), (0, 0)), run(3, None, (5.0, 7.0), (3.0, 3.0), (1, 0))]
     m = summarize(runs, "harsh", "pacnav", 3000, wall_time_s=1.0)
@@ -260,6 +260,9 @@ def test_summarize_counts_failures_arrivals_and_per_drone_tallies():
     assert m["arrived_fraction"] == pytest.approx((0.5 + 0 + 1 + 1) / 4)
     assert m["time_fraction"] == {"no_track": pytest.approx(24.0 / (4 * 2 * 60.0))}
     assert m["target_losses_per_uav_min"] == pytest.approx(4 / (4 * 2))
+    assert m["forced_switches_per_uav_min"] == pytest.approx(8 / (4 * 2))
+    assert m["target_switches_per_uav_min"] == pytest.approx(12 / (4 * 2))
     assert m["per_run"][0]["failure"] == "split" and m["per_run"][0]["arrival_time_s"] == [10.0, None]
     assert m["per_run"][1]["time_s"] == {"no_track": [0.0, 12.0]} and m["per_run"][1]["target_losses"] == [0, 2]
+    assert m["per_run"][1]["forced_switches"] == [1, 1]
     json.dumps(m, allow_nan=False)

@@ -40,13 +40,20 @@ def test_a_followed_track_vanishing_without_a_switch_is_a_loss():
     both = {1: (5, 0), 2: (0, 5)}
     recorder = replay([diagnostics(both, 1), diagnostics({2: (0, 5)}, None), diagnostics({2: (0, 5)}, None),
                        diagnostics(both, 1)])      # taken up again: not a second loss
-    assert recorder.losses.tolist() == [1]
+    assert recorder.losses.tolist() == [1] and recorder.forced_switches.tolist() == [0]
 
 
 def test_a_vanishing_target_replaced_by_a_switch_is_no_loss():
     both = {1: (5, 0), 2: (0, 5)}
     recorder = replay([diagnostics(both, 1), diagnostics({2: (0, 5)}, 2, switched=True)])
     assert recorder.losses.tolist() == [0] and recorder.switches.tolist() == [1]
+    assert recorder.forced_switches.tolist() == [1]
+
+
+def test_a_switch_away_from_a_target_still_tracked_is_not_forced():
+    both = {1: (5, 0), 2: (0, 5)}
+    recorder = replay([diagnostics(both, 1), diagnostics(both, 2, switched=True)])
+    assert recorder.switches.tolist() == [1] and recorder.forced_switches.tolist() == [0]
 
 
 def test_a_target_dropped_while_still_tracked_and_no_target_are_no_losses():

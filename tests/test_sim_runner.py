@@ -194,6 +194,8 @@ def test_the_runner_records_each_pipelines_diagnostics(monkeypatch):
             assert not has_target.any()
     assert (followed >= 0).sum() > 10                  # followers had targets for a while
     assert result.target_losses.shape == (4,) and result.summary().target_losses == tuple(result.target_losses)
+    assert result.summary().forced_switches == tuple(result.forced_switches)
+    assert np.all(result.forced_switches <= result.target_switches)
     assert np.isnan(result.target_offsets_m[-1]).all()  # no pipeline steps at the final instant
 
 
