@@ -5,9 +5,11 @@ local frame (origin at its take-off point, plus odometry drift when configured),
 its scans. Informed drones get the goal in their own local frame. No ground truth reaches a pipeline.
 
 Per tick of `run.dt_s`: sensors that are due fire (each at its own rate), every pipeline steps once, the
-fleet's dynamics advance. The trajectory is recorded in a preallocated array; collisions, separation and
-clearance are measured afterwards from it (`metrics.analyse_run`). The episode ends when every drone is
-within the arrival radius of the goal, or at the timeout.
+fleet's dynamics advance. The trajectory is recorded in a preallocated array; collisions, separation,
+clearance, arrival and the failure class are measured afterwards from it (`metrics.analyse_run`). Each
+pipeline's diagnostics go to a `recorder.PipelineRecorder` (time without tracks, target switches and
+losses, where each target was). The episode ends when every drone is within the arrival radius of the
+goal, or at the timeout.
 
 Random streams are independent children of the run's seed (world, detections, LiDAR, odometry), so
 changing one sensor's settings does not reshuffle the others' noise.
@@ -21,20 +23,26 @@ import multiprocessing
 import time
 from dataclasses import dataclass
 from functools import partial
+from typing import Callable
 
 import numpy as np
 from tqdm import tqdm
 
 from pacnav_onboard.core.messages import DetectionFrame, OwnState, Scan
-from pacnav_onboard.core.pipeline import Pipeline
+from pacnav_onboard.core.pipeline import Diagnostics, Pipeline
 from pacnav_onboard.config.settings import OnboardConfig
 
 from pacnav_onboard.core.planning.baselines import make_navigator
-from .metrics import RunOutcome, RunSummary, analyse_run, first_arrival, summarize
+from .metrics import RunOutcome, RunSummary, analyse_run, first_arrival, followed_drones, summarize
+from .recorder import PipelineRecorder
 from .scenario import Scenario
 from .vehicles import FleetState
 from .world import World, make_world
 from .world_step import WorldStep
+
+
+# (world, t_s, true positions (N, 3), true yaws (N,), own local positions (N, 3), diagnostics per drone)
+Probe = Callable[[World, float, np.ndarray, np.ndarray, np.ndarray, list[Diagnostics]], None]
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,14 +60,26 @@ class RunResult:
     target_switches: np.ndarray      # (N,) per drone
     outcome: RunOutcome
     wall_time_s: float               # the whole episode: world, pipelines, loop and analysis
+    # (T, N, 2) each drone's target minus its own position as it perceived them (NaN: no target), see
+    # recorder.PipelineRecorder; None when not recorded (the full stack's services keep theirs)
+    target_offsets_m: np.ndarray | None = None
+    time_s: dict = dataclasses.field(default_factory=dict)   # condition → per-drone seconds
+    target_losses: np.ndarray | None = None                  # (N,) per drone
+    forced_switches: np.ndarray | None = None                # (N,) per drone
+
+    def followed(self, ticks) -> np.ndarray:
+        """(len(ticks), N) who followed whom at these ticks (`metrics.followed_drones`), −1 for none."""
+        ticks = np.asarray(ticks, dtype=int)
+        return followed_drones(self.positions_world_m[ticks], self.target_offsets_m[ticks])
 
     @property
     def sim_time_s(self) -> float:
         return float(self.times_s[-1])
 
     def summary(self) -> RunSummary:
+        losses, forced = (() if v is None else tuple(v.tolist()) for v in (self.target_losses, self.forced_switches))
         return RunSummary(self.seed, self.outcome, len(self.world.informed), int(self.target_switches.sum()),
-                          self.sim_time_s, self.wall_time_s)
+                          self.sim_time_s, self.wall_time_s, self.time_s, losses, forced)
 
 
 def drone_config(base: OnboardConfig, scenario: Scenario, world: World, drone: int) -> OnboardConfig:
@@ -79,9 +99,12 @@ def run_rngs(seed: int) -> list[np.random.Generator]:
 
 
 def run_episode(scenario: Scenario, seed: int | None = None, controller: str | None = None,
-                config: OnboardConfig | None = None) -> RunResult:
+                config: OnboardConfig | None = None, probe: Probe | None = None) -> RunResult:
     """Fly one episode. `seed` defaults to the scenario's, `controller` to its [controller] name, `config`
-    (the onboard config every drone starts from) to the onboard defaults."""
+    (the onboard config every drone starts from) to the onboard defaults. `probe`, if given, is called
+    after the pipelines' step of every tick with the world, the time, the true positions (N, 3) and yaws
+    (N,) in the world frame, each drone's own local position (N, 3) and the pipelines' diagnostics: for
+    measurements against ground truth that the metrics do not need (`continuity.ContinuityProbe`)."""
     started = time.perf_counter()
     seed = scenario.seed if seed is None else seed
     controller = scenario.controller.name if controller is None else controller
@@ -102,7 +125,7 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
     times = np.arange(ticks + 1) * dt
     trajectory = np.empty((ticks + 1, n, 2))
     trajectory[0] = fleet.positions_world_m[:, :2]
-    switches = [0] * n
+    recorder = PipelineRecorder(n, ticks + 1, dt)
     world_step = WorldStep(scenario, world, params, detect_rng=detect_rng, lidar_rng=lidar_rng,
                            odometry_rng=odometry_rng)
     no_frames: list[DetectionFrame] = []
@@ -113,7 +136,7 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
 
     last = ticks
     for k, t in enumerate(times[:-1].tolist()):
-        yaws = fleet.yaws_rad
+        positions, yaws = fleet.positions_world_m, fleet.yaws_rad
         sensed = world_step.sense(fleet, t, t)
         if sensed.frames is not None:
             frames = [[f] for f in sensed.frames]
@@ -121,13 +144,17 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
             # The pipeline keeps using a scan until a newer one arrives, as the service hands it over.
             scans = sensed.scans
         commands, yaw_commands = [], []   # the pipelines' commands, made one (N, 3) array by step_fleet
+        diagnostics: list[Diagnostics] = []
         states = zip(fleet.local_positions_enu_m(), fleet.velocities_world_m_s, yaws.tolist())
         for i, (pipeline, (local, velocity, yaw), own_frames, scan) in enumerate(
                 zip(pipelines, states, frames, scans)):
             out = pipeline.step(OwnState(t, local, velocity, yaw), own_frames, scan, t)
             commands.append(out.command.velocity_enu_m_s)
             yaw_commands.append(out.command.yaw_rad)
-            switches[i] += out.diagnostics.target_switched
+            recorder.record(k, i, out.diagnostics, local)
+            diagnostics.append(out.diagnostics)
+        if probe is not None:
+            probe(world, t, positions, yaws, fleet.local_positions_enu_m(), diagnostics)
         frames = no_detections
         fleet = world_step.advance(fleet, commands, yaw_commands, dt)
         trajectory[k + 1] = fleet.positions_world_m[:, :2]
@@ -137,9 +164,11 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
 
     times, trajectory = times[:last + 1], trajectory[:last + 1]
     outcome = analyse_run(times, trajectory, world.forest, goal, radius, scenario.swarm.body_radius_m,
-                          scenario.run.timeout_s)
+                          scenario.run.timeout_s, scenario.sensors.detections.range_m)
     return RunResult(scenario.name, controller, seed, world, radius, scenario.swarm.body_radius_m, times,
-                     trajectory, np.array(switches, dtype=np.int64), outcome, time.perf_counter() - started)
+                     trajectory, recorder.switches, outcome, time.perf_counter() - started,
+                     recorder.target_offsets_m[:last + 1], recorder.times(), recorder.losses,
+                     recorder.forced_switches)
 
 
 def run_summary(seed: int, scenario: Scenario, controller: str | None = None,
