@@ -16,13 +16,14 @@ import sys
 import time
 from pathlib import Path
 
+from pacnav_onboard.core.planning.navigators import NAVIGATORS
 from sim_bridge.runner import run_batch
 from sim_bridge.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ("open", "forest", "dense")
 INFORMED = (1, 2, 4)
-CONTROLLERS = ("pacnav", "nearest", "boids", "couzin")
+CONTROLLERS = tuple(NAVIGATORS)
 
 
 def cell(scenario_name: str, informed: int, controller: str, args) -> dict:
@@ -59,7 +60,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=20, help="runs per cell (default 20)")
     parser.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
-    # Seeds 1000–1002 tuned the baselines' weights (pacnav_onboard/core/planning/baselines.py): the table uses other ones.
+    # Seeds 1000–1002 tuned the baselines' weights ([boids], [couzin] in pacnav_onboard/config/settings.py):
+    # the table uses other ones.
     parser.add_argument("--seed", type=int, default=2000, help="first seed of every cell (default 2000)")
     parser.add_argument("--out", type=Path, default=ROOT / "out" / "results", help="per-cell metrics JSON")
     parser.add_argument("--reuse", action="store_true", help="keep cells already computed with these runs/seed")

@@ -30,7 +30,6 @@ from pacnav_onboard.core.pipeline import Pipeline
 from pacnav_onboard.config.settings import OnboardConfig
 
 from . import sensors
-from pacnav_onboard.core.planning.baselines import make_navigator
 from .metrics import RunOutcome, RunSummary, analyse_run, first_arrival, summarize
 from .scenario import Scenario
 from .vehicles import FleetState, VehicleParams, step_fleet
@@ -62,14 +61,26 @@ class RunResult:
                           self.sim_time_s, self.wall_time_s)
 
 
-def drone_config(base: OnboardConfig, scenario: Scenario, world: World, drone: int) -> OnboardConfig:
-    """Drone `drone`'s onboard config: `base` with the scenario's [planner] overrides, and the goal in its
-    own local frame (origin = its start point) only if it is informed."""
+def drone_config(base: OnboardConfig, scenario: Scenario, world: World, drone: int,
+                 controller: str | None = None) -> OnboardConfig:
+    """Drone `drone`'s onboard config: `base` with the scenario's [planner] overrides, the navigator
+    `controller` when given, and the goal in its own local frame (origin = its start point) only if it is
+    informed."""
     goal = None
     if world.informed[drone]:
         goal = tuple(float(v) for v in world.goal_m - world.start_positions_m[drone])
-    return dataclasses.replace(base, planner=scenario.planner_settings(base.planner),
-                               mission=dataclasses.replace(base.mission, goal_enu_m=goal))
+    planner = scenario.planner_settings(base.planner)
+    if controller is not None:
+        planner = dataclasses.replace(planner, navigator=controller)
+    return dataclasses.replace(base, planner=planner, mission=dataclasses.replace(base.mission, goal_enu_m=goal))
+
+
+def controller_name(scenario: Scenario, controller: str | None = None, config: OnboardConfig | None = None) -> str:
+    """The navigator the drones fly: `controller` (the command line's), else the scenario's [controller]
+    name, else `planner.navigator` of `config` (default: the onboard defaults) after the scenario's
+    [planner] overrides."""
+    return (controller or scenario.controller.name
+            or scenario.planner_settings((config or OnboardConfig()).planner).navigator)
 
 
 def vehicle_params(scenario: Scenario) -> VehicleParams:
@@ -81,19 +92,17 @@ def vehicle_params(scenario: Scenario) -> VehicleParams:
 
 def run_episode(scenario: Scenario, seed: int | None = None, controller: str | None = None,
                 config: OnboardConfig | None = None) -> RunResult:
-    """Fly one episode. `seed` defaults to the scenario's, `controller` to its [controller] name, `config`
-    (the onboard config every drone starts from) to the onboard defaults."""
+    """Fly one episode. `seed` defaults to the scenario's, `controller` as `controller_name` resolves it,
+    `config` (the onboard config every drone starts from) to the onboard defaults."""
     started = time.perf_counter()
     seed = scenario.seed if seed is None else seed
-    controller = scenario.controller.name if controller is None else controller
     base = OnboardConfig() if config is None else config
+    controller = controller_name(scenario, controller, base)
     world_rng, detect_rng, lidar_rng, odometry_rng = (
         np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
     world = make_world(scenario, world_rng)
     n = scenario.swarm.count
-    planner = scenario.planner_settings(base.planner)
-    pipelines = [Pipeline(drone_config(base, scenario, world, i), make_navigator(controller, planner))
-                 for i in range(n)]
+    pipelines = [Pipeline(drone_config(base, scenario, world, i, controller)) for i in range(n)]
 
     ground = np.column_stack([world.start_positions_m, np.zeros(n)])
     fleet = FleetState(ground + [0.0, 0.0, scenario.run.start_altitude_m], np.zeros((n, 3)),
@@ -155,8 +164,9 @@ def run_batch(scenario: Scenario, runs: int, seed: int, controller: str | None =
               config: OnboardConfig | None = None, workers: int = 1, progress: bool = True) -> dict:
     """Monte Carlo: seeds seed … seed+runs−1 in `workers` processes (1 = in this process), with a
     progress bar; returns the metrics JSON mapping (`metrics.summarize`), runs in seed order."""
-    controller = controller or scenario.controller.name
-    work = partial(run_summary, scenario=scenario, controller=controller, config=config or OnboardConfig())
+    config = config or OnboardConfig()
+    controller = controller_name(scenario, controller, config)
+    work = partial(run_summary, scenario=scenario, controller=controller, config=config)
     seeds = range(seed, seed + runs)
     started = time.perf_counter()
     with tqdm(total=runs, desc=f"{scenario.name}/{controller}", unit="run", disable=not progress) as bar:

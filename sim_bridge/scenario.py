@@ -20,9 +20,10 @@ from pacnav_onboard.config.settings import OnboardConfig, PlannerSettings
 from pacnav_onboard.config.schema import (
     SettingsError, from_mapping, param, read_toml, render_toml, replace_from_mapping, section,
 )
+from pacnav_onboard.core.planning.navigators import NAVIGATORS
 
-CONTROLLERS = ("pacnav", "boids", "couzin", "nearest")
-ControllerName = Literal["pacnav", "boids", "couzin", "nearest"]
+CONTROLLERS = tuple(NAVIGATORS)
+ControllerName = Literal[CONTROLLERS]  # type: ignore[valid-type]  # the registry's names, at run time
 
 
 @dataclass(frozen=True)
@@ -120,7 +121,8 @@ class RunSpec:
 class ControllerSpec:
     """Which navigator picks the target and navigation vector."""
 
-    name: ControllerName = param("pacnav", "navigator: pacnav, boids, couzin or nearest")
+    name: ControllerName | None = param(
+        None, "navigator; unset = the onboard config's planner.navigator (default pacnav)")
 
 
 @dataclass(frozen=True)

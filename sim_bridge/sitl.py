@@ -354,7 +354,7 @@ def run_sitl(scenario_path: str | Path, spawn: bool = False, out_dir: str | Path
     if ports != wanted:
         print(f"sitl: conventional ports in use; vehicles on udp {ports.bind_base}+k -> {ports.target_base}+k, "
               f"zenoh {ports.zenoh_endpoint}", flush=True)
-    if scenario.controller.name != "pacnav":
+    if scenario.controller.name not in (None, "pacnav"):
         print(f"sitl: the services fly PACNav; the scenario's controller {scenario.controller.name!r} "
               "applies to pacnav-sim run/batch only", flush=True)
     if spawn:

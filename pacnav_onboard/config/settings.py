@@ -13,28 +13,40 @@ from typing import Literal
 
 from pacnav_onboard.config.schema import load_toml, param, render_toml, section
 
+#: the navigators `planner.navigator` may name; the registry in pacnav_onboard/core/planning/navigators.py
+#: maps each to its factory (a test keeps the two the same)
+NavigatorName = Literal["pacnav", "nearest", "boids", "couzin"]
+
 
 @dataclass(frozen=True)
 class PlannerSettings:
-    """PACNav parameters (docs/design.md §4)."""
+    """PACNav parameters (docs/design.md §4); the baselines read the shared ones (speeds, gains, radii)."""
 
+    navigator: NavigatorName = param("pacnav", "what picks the target and navigation vector: PACNav or a baseline")
     rate_hz: float = param(20.0, "decision and setpoint rate, Hz (ref)", gt=0, le=200)
-    proximity_radius_m: float = param(4.0, "R^f: neighbours closer than this are not target candidates, m (ref)", gt=0)
-    safety_radius_m: float = param(1.0, "r: clearance is distance minus this, m (ref)", gt=0)
-    influence_radius_m: float = param(1.5, "R^o: obstacles with clearance beyond this are ignored, m (ref)", gt=0)
-    navigation_gain: float = param(1.2, "K^n: navigation vector per metre to the look-ahead point, 1/s (ref)", gt=0)
-    avoidance_gain: float = param(1.0, "K^c: scale of the summed avoidance vectors, m^2/s (ref)", ge=0)
-    min_normalised_speed: float = param(0.3, "V^m: floor of the informed drone's slow-down factor, in (0, 1)", gt=0, lt=1)
-    lookahead_m: float = param(1.5, "distance to the look-ahead point a_n on the way to the target, m", gt=0)
+    proximity_radius_m: float = param(
+        4.0, "R^f: neighbours closer than this are not target candidates, m (ref)", gt=0, search=(2.0, 8.0))
+    safety_radius_m: float = param(1.0, "r: clearance is distance minus this, m (ref)", gt=0, search=(0.6, 1.6))
+    influence_radius_m: float = param(
+        1.5, "R^o: obstacles with clearance beyond this are ignored, m (ref)", gt=0, search=(0.5, 3.0))
+    navigation_gain: float = param(
+        1.2, "K^n: navigation vector per metre to the look-ahead point, 1/s (ref)", gt=0, search=(0.5, 3.0))
+    avoidance_gain: float = param(
+        1.0, "K^c: scale of the summed avoidance vectors, m^2/s (ref)", ge=0, search=(0.25, 3.0))
+    min_normalised_speed: float = param(
+        0.3, "V^m: floor of the informed drone's slow-down factor, in (0, 1)", gt=0, lt=1, search=(0.1, 0.9))
+    lookahead_m: float = param(
+        1.5, "distance to the look-ahead point a_n on the way to the target, m", gt=0, search=(0.5, 4.0))
     max_speed_m_s: float = param(1.0, "horizontal command saturation, m/s (ref)", gt=0)
     max_accel_m_s2: float = param(2.0, "limit on the change of the horizontal command, m/s^2 (0 = off)", ge=0)
     clamp_clearance_m: float = param(0.05, "smallest clearance used in 1/clearance terms, m", gt=0)
     repulsion_below_speed_m_s: float = param(0.05, "below this previous command speed, avoidance is pure repulsion, m/s", ge=0)
-    history_window_s: float = param(4.0, "length of each neighbour's path history, s (ref)", gt=0)
+    history_window_s: float = param(4.0, "length of each neighbour's path history, s (ref)", gt=0, search=(2.0, 8.0))
     history_sample_s: float = param(0.5, "resampling interval of the path history, s", gt=0)
     min_history_elements: int = param(3, "criterion (iii): resampled history elements needed to be a candidate", ge=3)
     motion_threshold_m: float = param(0.02, "displacements shorter than this count as no motion, m", ge=0)
-    switching_margin: float = param(0.3, "keep the current target unless another scores higher by this (0 = plain argmax)", ge=0)
+    switching_margin: float = param(
+        0.3, "keep the current target unless another scores higher by this (0 = plain argmax)", ge=0, search=(0.0, 1.5))
     altitude_m: float = param(2.0, "flight height held by the vertical channel, m above the local origin", gt=0)
     altitude_gain_per_s: float = param(1.0, "vertical speed per metre of height error, 1/s", gt=0)
     max_vertical_speed_m_s: float = param(0.5, "vertical command saturation, m/s", gt=0)
@@ -58,12 +70,15 @@ class PlannerSettings:
 class TrackerSettings:
     """Multi-target tracker (docs/design.md §5)."""
 
-    process_accel_std_m_s2: float = param(1.0, "white-acceleration noise of the constant-velocity model, m/s^2", gt=0)
-    initial_speed_std_m_s: float = param(1.5, "velocity standard deviation of a new track, m/s", gt=0)
+    process_accel_std_m_s2: float = param(
+        1.0, "white-acceleration noise of the constant-velocity model, m/s^2", gt=0, search=(0.3, 3.0))
+    initial_speed_std_m_s: float = param(
+        1.5, "velocity standard deviation of a new track, m/s", gt=0, search=(0.5, 3.0))
     gate_probability: float = param(0.999, "chi-square gate: probability mass of the 3-D Mahalanobis gate", gt=0, lt=1)
-    confirm_hits: int = param(3, "M: hits needed among the last N frames to confirm a track", ge=1)
-    confirm_window: int = param(5, "N: frames over which M hits confirm a track", ge=1)
-    delete_after_s: float = param(1.0, "a track with no update for this long is deleted, s (ref)", gt=0)
+    confirm_hits: int = param(3, "M: hits needed among the last N frames to confirm a track", ge=1, search=(2, 5))
+    confirm_window: int = param(5, "N: frames over which M hits confirm a track", ge=1, search=(3, 8))
+    delete_after_s: float = param(
+        1.0, "a track with no update for this long is deleted, s (ref)", gt=0, search=(0.5, 3.0))
     max_range_m: float = param(50.0, "detections farther than this are rejected, m", gt=0)
     max_frame_age_s: float = param(0.5, "frames older than the newest processed one by more than this are rejected, s", ge=0)
     max_frame_future_s: float = param(0.2, "frames stamped later than the pipeline's clock by more than this are rejected, s", ge=0)
@@ -72,6 +87,42 @@ class TrackerSettings:
     def __post_init__(self) -> None:
         if self.confirm_hits > self.confirm_window:
             raise ValueError(f"confirm_hits ({self.confirm_hits}) must be <= confirm_window ({self.confirm_window})")
+
+
+@dataclass(frozen=True)
+class BoidsSettings:
+    """Weights of the boids baseline (pacnav_onboard/core/planning/baselines.py, BoidsNavigator). Defaults
+    picked on forest seeds 1000–1002 (3 of 10 informed): a stronger cohesion makes every drone rush to the
+    centroid against the separation and the pipeline's avoidance, and the swarm jitters in place."""
+
+    separation_radius_m: float = param(
+        2.5, "r_s: neighbours closer than this push away (= r + R^o of the avoidance), m", gt=0, search=(1.0, 5.0))
+    separation_weight: float = param(0.5, "w_s: scale of the r_s/d push, m/s at d = r_s", ge=0, search=(0.0, 2.0))
+    alignment_weight: float = param(
+        1.0, "w_a: fraction of the neighbours' mean velocity adopted", ge=0, search=(0.0, 2.0))
+    cohesion_weight: float = param(
+        0.125, "w_c: fraction of K^n (centroid - p_i) adopted, i.e. 0.15 m/s per metre at K^n = 1.2", ge=0,
+        search=(0.0, 1.0))
+    goal_weight: float = param(1.0, "w_g: fraction of the max speed towards the goal (informed drones)", ge=0,
+                               search=(0.25, 2.0))
+
+
+@dataclass(frozen=True)
+class CouzinSettings:
+    """Parameters of the Couzin et al. (2005) baseline (pacnav_onboard/core/planning/baselines.py,
+    CouzinNavigator)."""
+
+    repulsion_radius_m: float = param(1.5, "alpha: zone of repulsion, m", gt=0, search=(0.5, 3.0))
+    # Not searched: beyond the detection range every value means "every track", the default.
+    interaction_radius_m: float = param(
+        1e9, "rho: zone of attraction and orientation, m (default: every track seen)", gt=0)
+    # omega = 0.5 (a value of the paper's range) let 10 drones with 3 informed drift off with the group's
+    # heading on forest seeds 1000–1002; omega = 1 brought all three runs home.
+    goal_weight: float = param(
+        1.0, "omega: weight of the preferred direction on informed drones", ge=0, search=(0.1, 3.0))
+    speed_fraction: float = param(
+        1.0, "s / V_max: the model's constant speed as a fraction of planner.max_speed_m_s", gt=0, le=1,
+        search=(0.3, 1.0))
 
 
 @dataclass(frozen=True)
@@ -137,6 +188,8 @@ class OnboardConfig:
     mission: MissionSettings = section(MissionSettings, "what this drone knows of the mission")
     planner: PlannerSettings = section(PlannerSettings, "PACNav target selection, navigation and avoidance")
     tracker: TrackerSettings = section(TrackerSettings, "neighbour tracker")
+    boids: BoidsSettings = section(BoidsSettings, "boids baseline (planner.navigator = \"boids\")")
+    couzin: CouzinSettings = section(CouzinSettings, "Couzin baseline (planner.navigator = \"couzin\")")
     autopilot: AutopilotSettings = section(AutopilotSettings, "MAVLink autopilot link")
     zenoh: ZenohSettings = section(ZenohSettings, "Zenoh session for sensors and telemetry")
     service: ServiceSettings = section(ServiceSettings, "service lifecycle and failsafes")

@@ -17,7 +17,7 @@ from pacnav_onboard.core.planning.avoidance import avoidance_vector
 from pacnav_onboard.core.planning.command import heading, horizontal_command, vertical_speed
 from pacnav_onboard.core.messages import DetectionFrame, OwnState, Scan, TrackSet, VelocityCommand
 from pacnav_onboard.core.planning.navigator import NavigationContext, Navigator
-from pacnav_onboard.core.planning.pacnav import PacnavNavigator
+from pacnav_onboard.core.planning.navigators import make_navigator
 from pacnav_onboard.core.planning.path_history import PathHistories
 from pacnav_onboard.core.pose_buffer import PoseBuffer
 from pacnav_onboard.core.scan_obstacles import scan_obstacles_enu
@@ -54,7 +54,7 @@ class Pipeline:
         self.goal_enu_m = None if config.mission.goal_enu_m is None else np.array(config.mission.goal_enu_m, float)
         self.tracker = Tracker(config.tracker)
         self.histories = PathHistories(planner.history_window_s, planner.history_sample_s)
-        self.navigator = navigator if navigator is not None else PacnavNavigator(planner)
+        self.navigator = navigator if navigator is not None else make_navigator(config)
         self.poses = PoseBuffer()
         self.previous_command_enu_m_s = np.zeros(2)
         self.previous_t_s: float | None = None

@@ -2,19 +2,18 @@
 avoidance and command shaping in the pipeline and swaps only the choice of target and navigation vector
 n (a desired horizontal velocity in the local ENU frame, capped at `planner.max_speed_m_s` like PACNav's).
 They see what PACNav sees: the confirmed tracks (positions and velocities) and, on informed drones, the
-goal. `make_navigator(name, settings)` picks one by the scenario's controller name.
+goal. Their own weights are settings sections of the onboard config (`[boids]`, `[couzin]`); the registry
+in `navigators.py` builds them by name.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 
 from pacnav_onboard.core.planning.command import saturate
 from pacnav_onboard.core.planning.navigation import informed_navigation, informed_slowdown, uninformed_navigation
-from pacnav_onboard.core.planning.navigator import NavigationContext, NavigationDecision, Navigator
-from pacnav_onboard.config.settings import PlannerSettings
+from pacnav_onboard.core.planning.navigator import NavigationContext, NavigationDecision
+from pacnav_onboard.config.settings import BoidsSettings, CouzinSettings
 
 MOVING_SPEED_M_S = 0.1   # a neighbour slower than this has no heading to align with
 
@@ -46,9 +45,6 @@ class NearestNavigator:
 
     name = "nearest"
 
-    def __init__(self, settings: PlannerSettings) -> None:
-        del settings
-
     def decide(self, context: NavigationContext) -> NavigationDecision:
         s = context.settings
         positions, _, ids = _neighbours(context)
@@ -64,17 +60,6 @@ class NearestNavigator:
         return NavigationDecision(saturate(n, s.max_speed_m_s), ids[row], positions[row])
 
 
-@dataclass(frozen=True)
-class BoidsParams:
-    # Defaults picked on forest seeds 1000–1002 (3 of 10 informed): a stronger cohesion makes every drone
-    # rush to the centroid against the separation and the pipeline's avoidance, and the swarm jitters in place.
-    separation_radius_m: float = 2.5   # r_s: neighbours closer than this push away (= r + R^o of the avoidance)
-    separation_weight: float = 0.5     # w_s: scale of the r_s/d push, m/s at d = r_s
-    alignment_weight: float = 1.0      # w_a: fraction of the neighbours' mean velocity adopted
-    cohesion_weight: float = 0.125     # w_c: fraction of K^n (centroid − p_i), i.e. 0.15 m/s per metre
-    goal_weight: float = 1.0           # w_g: fraction of max speed towards the goal (informed only)
-
-
 class BoidsNavigator:
     """Reynolds' boids (C. W. Reynolds, "Flocks, herds and schools: a distributed behavioral model",
     SIGGRAPH 1987) as a desired velocity over the tracked neighbours N_i:
@@ -85,12 +70,11 @@ class BoidsNavigator:
         goal        g_i = V_max (g − p_i)/‖g − p_i‖                          (informed drones only)
         n_i = sat(w_s s_i + w_a a_i + w_c c_i + w_g g_i, V_max)
 
-    Without neighbours an uninformed drone holds."""
+    Without neighbours an uninformed drone holds. The weights are `BoidsSettings` (`[boids]`)."""
 
     name = "boids"
 
-    def __init__(self, settings: PlannerSettings, params: BoidsParams = BoidsParams()) -> None:
-        del settings
+    def __init__(self, params: BoidsSettings = BoidsSettings()) -> None:
         self.params = params
 
     def decide(self, context: NavigationContext) -> NavigationDecision:
@@ -113,16 +97,6 @@ class BoidsNavigator:
         return NavigationDecision(saturate(n, s.max_speed_m_s), None, target)
 
 
-@dataclass(frozen=True)
-class CouzinParams:
-    repulsion_radius_m: float = 1.5      # α: zone of repulsion
-    interaction_radius_m: float = 1e9    # ρ: zone of attraction and orientation (default: every track seen)
-    # ω = 0.5 (a value of the paper's range) let 10 drones with 3 informed drift off with the group's
-    # heading on forest seeds 1000–1002; ω = 1 brought all three runs home.
-    goal_weight: float = 1.0             # ω: weight of the preferred direction on informed drones
-    speed_fraction: float = 1.0          # s = speed_fraction · V_max, the model's constant speed
-
-
 class CouzinNavigator:
     """Couzin, Krause, Franks & Levin, "Effective leadership and decision-making in animal groups on the
     move", Nature 433:513–516 (2005). With r_ij = (p̌_j − p_i)/‖p̌_j − p_i‖ and v̂_j the unit velocity:
@@ -134,12 +108,11 @@ class CouzinNavigator:
         n_i = s d̂'_i
 
     Individuals move at the constant speed s; the turning-rate limit of the paper is left to the vehicle
-    dynamics and the pipeline's acceleration limit."""
+    dynamics and the pipeline's acceleration limit. α, ρ, ω and s/V_max are `CouzinSettings` (`[couzin]`)."""
 
     name = "couzin"
 
-    def __init__(self, settings: PlannerSettings, params: CouzinParams = CouzinParams()) -> None:
-        del settings
+    def __init__(self, params: CouzinSettings = CouzinSettings()) -> None:
         self.params = params
 
     def decide(self, context: NavigationContext) -> NavigationDecision:
@@ -165,14 +138,3 @@ class CouzinNavigator:
             target = context.goal_enu_m
         return NavigationDecision(k.speed_fraction * s.max_speed_m_s * d, None, target)
 
-
-NAVIGATORS = {"nearest": NearestNavigator, "boids": BoidsNavigator, "couzin": CouzinNavigator}
-
-
-def make_navigator(name: str, settings: PlannerSettings) -> Navigator | None:
-    """The navigator for a controller name; None for "pacnav" (the pipeline's default navigator)."""
-    if name == "pacnav":
-        return None
-    if name not in NAVIGATORS:
-        raise ValueError(f"unknown controller {name!r} (known: pacnav, {', '.join(NAVIGATORS)})")
-    return NAVIGATORS[name](settings)
