@@ -3,9 +3,10 @@
     pacnav-sim run   --scenario FILE [--controller NAME] [--seed S] [--out DIR]
     pacnav-sim batch --scenario FILE --runs R [--controller NAME] [--seed S] --json FILE [--workers W]
     pacnav-sim sitl  --scenario FILE [--spawn] [--out DIR]
+    pacnav-sim tune  --scenario FILE... --trials N --storage sqlite:///FILE.db [--controller NAME] [--out FILE]
 
 `run` and `batch` fly the in-process simulator; `sitl` runs the full stack (MAVLink bridge plus, with
---spawn, one onboard service per drone). `--config` gives the onboard config every drone starts from.
+--spawn, one onboard service per drone); `tune` searches the onboard config (`sim_bridge.tune`). `--config` gives the onboard config every drone starts from.
 Exit status: 0 done, 2 bad arguments or an invalid scenario/config file.
 """
 
@@ -54,6 +55,22 @@ def _parser() -> argparse.ArgumentParser:
     sitl.add_argument("--seed", type=int, help="seed (default: the scenario's)")
     sitl.add_argument("--config", type=Path, help="onboard config every service starts from (default: built-in)")
     sitl.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4", help="emulated autopilot (default px4)")
+
+    tune = commands.add_parser("tune", help="search the controller's config keys (Optuna TPE), validate the best")
+    tune.add_argument("--scenario", required=True, nargs="+", type=Path, help="scenario TOML file(s) to tune on")
+    tune.add_argument("--controller", choices=CONTROLLERS, help="override the scenarios' [controller] name")
+    tune.add_argument("--config", type=Path, help="onboard config the search starts from (default: built-in)")
+    tune.add_argument("--trials", type=int, required=True, help="trials to add to the study")
+    tune.add_argument("--storage", required=True, help="Optuna storage URL, e.g. sqlite:///out/tune.db")
+    tune.add_argument("--study-name", help="default: the scenario names and the controller, e.g. dense-boids")
+    tune.add_argument("--keys", nargs="+", help="search only these dotted keys, e.g. boids.cohesion_weight")
+    tune.add_argument("--train-seeds", type=int, default=3000, help="first training seed (default 3000)")
+    tune.add_argument("--runs-per-trial", type=int, default=4, help="runs per scenario and trial (default 4)")
+    tune.add_argument("--validation-seed", type=int, default=5000, help="first validation seed (default 5000)")
+    tune.add_argument("--validation-runs", type=int, default=20, help="validation runs per scenario (default 20)")
+    tune.add_argument("--sampler-seed", type=int, default=0, help="seed of the TPE sampler (default 0)")
+    tune.add_argument("--workers", type=int, default=1, help="worker processes (default 1; 0 = all cores)")
+    tune.add_argument("--out", type=Path, default=Path("out/best.toml"), help="best config (default out/best.toml)")
     return parser
 
 
@@ -117,10 +134,16 @@ def cmd_sitl(args) -> int:
                         seed=args.seed) or 0)
 
 
+def cmd_tune(args) -> int:
+    from .tune import run_tune   # optuna only when tuning
+
+    return run_tune(args)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return {"run": cmd_run, "batch": cmd_batch, "sitl": cmd_sitl}[args.command](args)
+        return {"run": cmd_run, "batch": cmd_batch, "sitl": cmd_sitl, "tune": cmd_tune}[args.command](args)
     except SettingsError as exc:
         print(exc, file=sys.stderr)
         return 2

@@ -75,8 +75,8 @@ class TrackerSettings:
     initial_speed_std_m_s: float = param(
         1.5, "velocity standard deviation of a new track, m/s", gt=0, search=(0.5, 3.0))
     gate_probability: float = param(0.999, "chi-square gate: probability mass of the 3-D Mahalanobis gate", gt=0, lt=1)
-    confirm_hits: int = param(3, "M: hits needed among the last N frames to confirm a track", ge=1, search=(2, 5))
-    confirm_window: int = param(5, "N: frames over which M hits confirm a track", ge=1, search=(3, 8))
+    confirm_hits: int = param(3, "M: hits needed among the last N frames to confirm a track", ge=1, search=(2, 4))
+    confirm_window: int = param(5, "N: frames over which M hits confirm a track", ge=1, search=(4, 8))
     delete_after_s: float = param(
         1.0, "a track with no update for this long is deleted, s (ref)", gt=0, search=(0.5, 3.0))
     max_range_m: float = param(50.0, "detections farther than this are rejected, m", gt=0)
