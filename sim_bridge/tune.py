@@ -28,6 +28,9 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+import optuna
+import sqlalchemy.exc
+import tomli_w
 
 from pacnav_onboard.config.schema import SettingsError, replace_from_mapping, to_mapping
 from pacnav_onboard.config.settings import OnboardConfig, load_config
@@ -140,6 +143,25 @@ class Evaluation:
     def value(self) -> float:
         return objective_value(self.successes, self.runs, self.mean_time_fraction)
 
+    def scenario(self, i: int) -> Evaluation:
+        """The runs of scenario `i` alone."""
+        return Evaluation(self.metrics[i:i + 1], self.timeouts_s[i:i + 1])
+
+    def success(self) -> str:
+        """The success rate with its Wilson 95 % interval."""
+        lo, hi = wilson_interval(self.successes, self.runs)
+        return f"{self.successes / self.runs:.0%} [{lo:.0%}, {hi:.0%}]"
+
+    def median_time(self) -> str:
+        times = [run["time_to_goal_s"] for m in self.metrics for run in m["per_run"] if run["success"]]
+        return f"{np.median(times):.1f} s" if times else "-"
+
+    def row(self, scenario: str, label: str) -> str:
+        """A Markdown table row: success with its Wilson interval, median time to goal, collisions."""
+        collisions = [sum(m["collisions"][kind] for m in self.metrics) for kind in ("uav_uav", "uav_tree")]
+        return (f"| {scenario} | {label} | {self.success()} | {self.median_time()} | "
+                f"{collisions[0]} / {collisions[1]} |")
+
 
 def evaluate(scenarios: Sequence[Scenario], config: OnboardConfig, controller: str, seed: int, runs: int,
              workers: int) -> Evaluation:
@@ -165,8 +187,6 @@ def changed_keys(config: OnboardConfig, reference: OnboardConfig = OnboardConfig
 def best_toml(config: OnboardConfig, header: str) -> str:
     """An onboard config document (loadable by --config) of the keys that differ from the built-in
     defaults, under a comment header."""
-    import tomli_w
-
     comments = "".join(f"# {line}".rstrip() + "\n" for line in header.splitlines())
     return comments + "\n" + tomli_w.dumps(changed_keys(config))
 
@@ -210,10 +230,7 @@ def _controller(scenarios: Sequence[Scenario], args, base: OnboardConfig) -> str
     return next(iter(names.values()))
 
 
-def _open_study(args, study_name: str, attributes: dict[str, Any], sampler_seed: int):
-    import optuna
-    import sqlalchemy.exc
-
+def _open_study(args, study_name: str, attributes: dict[str, Any], sampler_seed: int) -> optuna.Study:
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     try:
         study = optuna.create_study(study_name=study_name, storage=args.storage, direction="maximize",
@@ -240,24 +257,6 @@ def _seeds(first: int, count: int) -> str:
     return str(first) if count == 1 else f"{first}-{first + count - 1}"
 
 
-def _rate(successes: int, runs: int) -> str:
-    lo, hi = wilson_interval(successes, runs)
-    return f"{successes / runs:.0%} [{lo:.0%}, {hi:.0%}]"
-
-
-def _median_time(metrics: Sequence[dict]) -> str:
-    times = [run["time_to_goal_s"] for m in metrics for run in m["per_run"] if run["success"]]
-    return f"{np.median(times):.1f} s" if times else "-"
-
-
-def _row(scenario: str, label: str, metrics: Sequence[dict]) -> str:
-    successes = sum(run["success"] for m in metrics for run in m["per_run"])
-    runs = sum(m["runs"] for m in metrics)
-    collisions = [sum(m["collisions"][kind] for m in metrics) for kind in ("uav_uav", "uav_tree")]
-    return (f"| {scenario} | {label} | {_rate(successes, runs)} | {_median_time(metrics)} | "
-            f"{collisions[0]} / {collisions[1]} |")
-
-
 def _verdict(best: Evaluation, defaults: Evaluation) -> str:
     (b_lo, b_hi), (d_lo, d_hi) = (wilson_interval(e.successes, e.runs) for e in (best, defaults))
     if b_lo <= d_hi and d_lo <= b_hi:
@@ -268,8 +267,6 @@ def _verdict(best: Evaluation, defaults: Evaluation) -> str:
 
 def run_tune(args) -> int:
     """The `pacnav-sim tune` command (arguments as `sim_bridge.cli` parses them)."""
-    import optuna
-
     errors = _check_flags(args)
     if errors:
         raise SettingsError(errors, SOURCE)
@@ -294,7 +291,7 @@ def run_tune(args) -> int:
           f"{', '.join(s.name for s in scenarios)}, training seeds {train_seeds}, searching "
           f"{', '.join(k.key for k in space)}", flush=True)
 
-    def objective(trial) -> float:
+    def objective(trial: optuna.Trial) -> float:
         params = {k.key: trial.suggest_int(k.key, int(k.low), int(k.high)) if k.integer
                   else trial.suggest_float(k.key, k.low, k.high) for k in space}
         try:
@@ -309,7 +306,7 @@ def run_tune(args) -> int:
         trial.set_user_attr("mean_time_fraction", e.mean_time_fraction)
         label = " (defaults)" if trial.user_attrs.get("defaults") else ""
         print(f"trial {trial.number}{label}: success {e.successes}/{e.runs}, median time to goal "
-              f"{_median_time(e.metrics)}, value {e.value:.4f} ({time.perf_counter() - started:.0f} s)", flush=True)
+              f"{e.median_time()}, value {e.value:.4f} ({time.perf_counter() - started:.0f} s)", flush=True)
         return e.value
 
     try:
@@ -337,11 +334,11 @@ def run_tune(args) -> int:
     print("| scenario | config | success [95 % CI] | median time to goal | collisions UAV-UAV / UAV-tree |")
     print("|---|---|---|---:|---:|")
     for i, scenario in enumerate(scenarios):
-        print(_row(scenario.name, "defaults", default_eval.metrics[i:i + 1]))
-        print(_row(scenario.name, label, best_eval.metrics[i:i + 1]))
+        print(default_eval.scenario(i).row(scenario.name, "defaults"))
+        print(best_eval.scenario(i).row(scenario.name, label))
     if len(scenarios) > 1:
-        print(_row("all", "defaults", default_eval.metrics))
-        print(_row("all", label, best_eval.metrics))
+        print(default_eval.row("all", "defaults"))
+        print(best_eval.row("all", label))
     print(f"\n{_verdict(best_eval, default_eval)}")
 
     header = (f"pacnav-sim tune: study {study_name!r} ({args.storage}), best of {len(study.trials)} trials: "
@@ -351,7 +348,7 @@ def run_tune(args) -> int:
               f"training seeds {train_seeds} per scenario: value {best.value:.4f}, success "
               f"{best.user_attrs['successes']}/{best.user_attrs['runs']}\n"
               f"validation seeds {validation_seeds} per scenario: success "
-              f"{_rate(best_eval.successes, best_eval.runs)}, defaults {_rate(default_eval.successes, default_eval.runs)}\n"
+              f"{best_eval.success()}, defaults {default_eval.success()}\n"
               "Only the keys that differ from the built-in defaults; use with --config.")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
