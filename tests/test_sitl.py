@@ -18,7 +18,7 @@ from drivers.autopilot import Flavour
 from drivers.mavlink_tables import MavCmd, MavResult
 from drivers.payloads import Reject, Telemetry
 from pacnav_onboard.config.settings import load_config
-from sim_bridge.runner import run_episode, vehicle_params
+from sim_bridge.runner import controller_name, run_episode, vehicle_params
 from sim_bridge.scenario import load_scenario
 from sim_bridge.sitl import SitlPorts, choose_ports, load_vehicles, load_world, service_config, write_service_configs
 from sim_bridge.sensors import SensorClock
@@ -203,4 +203,4 @@ def test_telemetry_watch_counts_target_switches_as_the_pipeline_does():
 def test_small_scenario_suits_the_end_to_end_test():
     scenario = load_scenario(SMALL)
     assert scenario.swarm.count == 4 and scenario.swarm.informed >= 1
-    assert scenario.controller.name == "pacnav"
+    assert controller_name(scenario) == "pacnav"
