@@ -20,6 +20,7 @@ import sys
 import time
 from pathlib import Path
 
+from pacnav_onboard.core.planning.navigators import NAVIGATORS
 from sim_bridge.metrics import FAILURE_CLASSES, METRICS_KEYS
 from sim_bridge.runner import run_batch
 from sim_bridge.scenario import load_scenario
@@ -27,7 +28,7 @@ from sim_bridge.scenario import load_scenario
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = {"open": 10, "forest": 10, "dense": 10, "harsh": 8}   # name → drones
 INFORMED = (1, 2, 4)
-CONTROLLERS = ("pacnav", "nearest", "boids", "couzin")
+CONTROLLERS = tuple(NAVIGATORS)
 
 
 def cell(scenario_name: str, informed: int, controller: str, args) -> dict:
@@ -67,7 +68,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=50, help="runs per cell (default 50)")
     parser.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
-    # Seeds 1000–1002 tuned the baselines' weights (pacnav_onboard/core/planning/baselines.py): the table uses other ones.
+    # Seeds 1000–1002 tuned the baselines' weights ([boids], [couzin] in pacnav_onboard/config/settings.py):
+    # the table uses other ones.
     parser.add_argument("--seed", type=int, default=2000, help="first seed of every cell (default 2000)")
     parser.add_argument("--out", type=Path, default=ROOT / "out" / "results", help="per-cell metrics JSON")
     parser.add_argument("--reuse", action="store_true", help="keep cells already computed with these runs/seed")
