@@ -297,3 +297,21 @@ def test_never_streams_motion_unless_navigating_with_fresh_inputs_and_never_with
         if state.phase is Phase.DONE:
             assert out.exit_code == 0
             break
+
+
+def test_each_input_is_judged_by_its_own_timeout_and_the_timeout_itself_is_fresh():
+    d = Drive(replace(CONFIG, state_timeout_s=0.25, scan_timeout_s=1.0))
+    fly_to_navigating(d)
+    checks = (
+        (dict(state_age_s=0.25, scan_age_s=1.0), None),             # both exactly at their timeout
+        (dict(state_age_s=0.5, scan_age_s=0.05), "state_stale"),    # within the scan timeout, not its own
+        (dict(state_age_s=0.02, scan_age_s=0.5), None),             # within its own, beyond the state timeout
+        (dict(state_age_s=0.02, scan_age_s=1.0 + 1e-9), "scan_stale"),
+        (dict(state_age_s=0.25 + 1e-9, scan_age_s=0.05), "state_stale"),
+    )
+    for ages, failsafe in checks:
+        out = d.tick(**ages)
+        assert d.phase is Phase.NAVIGATING, ages
+        assert out.health.failsafe == failsafe, ages
+        assert out.command is GO if failsafe is None else is_zero(out.command), ages
+        assert out.health.state_fresh is (failsafe != "state_stale") and out.health.scan_fresh is (failsafe != "scan_stale")

@@ -67,3 +67,17 @@ def test_argmax_and_switching_margin():
     assert chosen([1.0, 1.0, 5.0]) == 10                             # the first on a tie
     nobody = inputs([1, 1, 1], STILL, STILL, [5, 5, 5])
     assert choose(nobody, followed=10, margin=0.3).row == -1
+
+
+def test_criterion_ii_keeps_a_drone_no_closer_to_the_previous_target():
+    previous = np.array([10.0, 0.0])
+    # 10 flew across (from y=−5 to y=5: equally far from the previous target), 11 hovered: neither is closer
+    candidates = inputs([6, 6], [[0, 5], [3, 3]], [[0, -5], [3, 3]], [5, 5])
+    assert mask(candidates, previous) == [True, True]
+
+
+def test_a_followed_drone_that_is_no_candidate_is_not_kept_by_the_margin():
+    # 10 is followed and scores best, but it came within the proximity radius: 11 is the only candidate
+    candidates = inputs([1, 6], STILL[:2], STILL[:2], [5, 5])
+    choice = choose(candidates, followed=10, persistence=[5.0, 1.0], margin=0.3)
+    assert choice.mask.tolist() == [False, True] and choice.row == 1

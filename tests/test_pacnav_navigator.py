@@ -1,0 +1,77 @@
+"""The PACNav navigator on hand-made path histories: loop-aware persistence (docs/design.md §4, pitfalls)."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from pacnav_onboard.config.settings import PlannerSettings
+from pacnav_onboard.core.messages import Track, TrackSet
+from pacnav_onboard.core.planning.navigator import NavigationContext
+from pacnav_onboard.core.planning.pacnav import PacnavNavigator
+from pacnav_onboard.core.planning.path_history import PathHistories
+from pacnav_onboard.core.planning.path_metrics import path_persistence, path_similarity, path_steps
+
+SAMPLE_S = 0.5
+EPOCHS = 9                     # a 4 s window sampled every 0.5 s
+
+
+def circling(k):
+    """Nine-tenths of a 3 m circle around (20, 0) over the window: every step turns by 0.71 rad."""
+    angle = 2 * math.pi * 0.9 * k / (EPOCHS - 1)
+    return 20.0 + 3.0 * math.cos(angle), 3.0 * math.sin(angle)
+
+
+def zigzagging(k):
+    """Eastwards at 1 m/s, 0.3 m side to side: a lower step-to-step cosine than the circle, but going somewhere."""
+    return -20.0 + 0.5 * k, 5.0 + 0.15 * (-1) ** k
+
+
+def reversing(k):
+    return 0.0, 20.0 + 0.5 * (-1) ** k
+
+
+def scores(paths, **planner):
+    """Every candidate's eq. (2) score after the histories of `paths` (id → position at epoch k) filled the
+    window, for an uninformed drone at the origin; and the track the navigator follows."""
+    settings = dataclasses.replace(PlannerSettings(), **planner)
+    histories = PathHistories(settings.history_window_s, settings.history_sample_s)
+    for k in range(EPOCHS):
+        tracks = TrackSet.of(Track(i, k * SAMPLE_S, np.array([*path(k), 2.0]), np.zeros(3), np.eye(3))
+                             for i, path in paths.items())
+        histories.update(tracks, k * SAMPLE_S)
+    context = NavigationContext(t_s=(EPOCHS - 1) * SAMPLE_S, position_enu_m=np.zeros(2), velocity_enu_m_s=np.zeros(2),
+                                previous_command_enu_m_s=np.zeros(2), tracks=tracks, histories=histories,
+                                goal_enu_m=None, settings=settings)
+    decision = PacnavNavigator(settings).decide(context)
+    return decision.candidate_scores, decision.target_id, histories
+
+
+def cosine_scores(histories, ids):
+    """γ_ij + Σ_l σ_ijl with the paper's persistence (mean step-to-step cosine), every track a candidate."""
+    steps = path_steps(histories.positions(ids), PlannerSettings().motion_threshold_m)
+    return dict(zip(ids, path_persistence(steps) + path_similarity(steps).sum(axis=1)))
+
+
+def test_a_circling_path_scores_lower_than_a_straight_one_only_with_loop_aware_persistence():
+    paths = {1: circling, 2: zigzagging}
+    aware, aware_target, _ = scores(paths, loop_aware_persistence=True)
+    plain, plain_target, histories = scores(paths, loop_aware_persistence=False)
+    expected = cosine_scores(histories, (1, 2))
+    assert plain == pytest.approx(expected, rel=1e-12)
+    assert plain[1] > plain[2] and plain_target == 1      # by step cosines alone the circle looks purposeful
+    assert aware[1] < aware[2] and aware_target == 2
+    assert aware[1] < plain[1] and aware[2] < plain[2]     # both paths are bent, the circle much more
+
+
+def test_the_faithful_rules_use_the_plain_persistence():
+    paths = {1: circling, 2: zigzagging}
+    faithful, _, histories = scores(paths, loop_aware_persistence=True, faithful=True)
+    assert faithful == pytest.approx(cosine_scores(histories, (1, 2)), rel=1e-12)
+
+
+def test_straightness_never_raises_a_negative_persistence():
+    # a drone flying back and forth has γ = −1 and no net displacement: γ · straightness would be 0
+    aware, _, _ = scores({1: reversing}, loop_aware_persistence=True)
+    assert aware == {1: pytest.approx(-1.0)}
