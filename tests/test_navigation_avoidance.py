@@ -108,3 +108,20 @@ def test_scan_without_returns_gives_no_obstacles():
     scan = Scan(0.0, [0.0, 0.1, 0.2], [np.inf, np.nan, 40.0], 30.0)
     assert scan_obstacles_enu(scan, np.zeros(3), 0.0, 0.3).shape == (0, 2)
 
+
+
+def test_navigation_and_avoidance_are_the_same_wherever_the_drone_is():
+    """Moving the drone, its goal, target, neighbours and obstacles by the same offset changes nothing."""
+    offset = np.array([3.0, -7.0])
+    goal, target = np.array([30.0, 4.0]), np.array([2.0, 9.0])
+    neighbours, obstacles = np.array([[1.0, 3.5], [-2.0, 0.5]]), np.array([[1.2, 1.0], [-0.4, -1.3]])
+    for p in (P0, offset):
+        shift = p - P0
+        informed = informed_navigation(p, goal + shift, 0.5, 1.2, 1.5)
+        assert np.allclose(informed, 0.5 * 1.2 * 1.5 * goal / np.linalg.norm(goal))
+        uninformed = uninformed_navigation(p, target + shift, neighbours + shift, 1.2, 1.5, 1.0, 4.0)
+        assert np.allclose(uninformed, uninformed_navigation(P0, target, neighbours, 1.2, 1.5, 1.0, 4.0))
+        assert uninformed[1] > 0 and np.linalg.norm(uninformed) < 1.8   # the neighbour ahead slows it
+        c = avoidance_vector(p, obstacles + shift, np.array([0.3, 0.4]), 1.0, 1.5, 1.0, 0.05, 0.05)
+        assert np.allclose(c, avoidance_vector(P0, obstacles, np.array([0.3, 0.4]), 1.0, 1.5, 1.0, 0.05, 0.05))
+        assert np.linalg.norm(c) > 0

@@ -315,3 +315,20 @@ def test_each_input_is_judged_by_its_own_timeout_and_the_timeout_itself_is_fresh
         assert out.health.failsafe == failsafe, ages
         assert out.command is GO if failsafe is None else is_zero(out.command), ages
         assert out.health.state_fresh is (failsafe != "state_stale") and out.health.scan_fresh is (failsafe != "scan_stale")
+
+
+def test_fault_while_flying_uncommanded_or_commanding_on_the_ground_starts_no_action():
+    # READY in the air: someone else flies the vehicle; a crash here must not send it a hold
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    d.tick(requests=(Request.HOLD,))
+    assert d.phase is Phase.READY
+    out = on_fault(d.state, observe(d.t, in_air=True), CONFIG)
+    assert out.command is None and not out.actions and not out.health.streaming
+    # arming on the ground: zero velocity, but no hold or land for a vehicle that is not flying
+    arming = Drive(CONFIG)
+    arming.tick()
+    arming.tick()
+    assert arming.phase is Phase.ARMING
+    out = on_fault(arming.state, observe(arming.t), CONFIG)
+    assert is_zero(out.command) and not out.actions and out.health.streaming and out.health.failsafe == "fault"

@@ -81,3 +81,15 @@ def test_a_followed_drone_that_is_no_candidate_is_not_kept_by_the_margin():
     candidates = inputs([1, 6], STILL[:2], STILL[:2], [5, 5])
     choice = choose(candidates, followed=10, persistence=[5.0, 1.0], margin=0.3)
     assert choice.mask.tolist() == [False, True] and choice.row == 1
+
+
+def test_the_margin_keeps_a_followed_drone_in_any_row_and_a_lead_of_exactly_the_margin_switches():
+    candidates = inputs([6, 6, 1], STILL, STILL, [5, 5, 5])
+    ids = candidates.track_ids
+
+    def chosen(gamma, followed, margin):
+        return ids[choose(candidates, followed=followed, persistence=gamma, margin=margin).row]
+
+    assert chosen([1.2, 1.0, 5.0], followed=11, margin=0.3) == 11    # the best is row 0, the followed row 1
+    assert chosen([1.5, 1.0, 5.0], followed=11, margin=0.5) == 10    # ahead by exactly the margin
+    assert chosen([1.5, 1.0, 5.0], followed=11, margin=0.75) == 11
