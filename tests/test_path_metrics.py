@@ -86,3 +86,8 @@ def test_newest_and_oldest_skip_missing_slots():
     assert steps.element_count.tolist() == [2, 0]
     assert np.allclose(newest[0], [2, 0]) and np.allclose(oldest[0], [1, 0])
     assert np.isnan(newest[1]).all() and np.isnan(oldest[1]).all()
+
+
+def test_three_elements_are_enough_by_default():
+    samples = newest_first([[0, 0], [1, 0], [2, 0]])
+    assert path_persistence(path_steps(samples, 0.02))[0] == pytest.approx(1.0)

@@ -332,3 +332,121 @@ def test_fault_while_flying_uncommanded_or_commanding_on_the_ground_starts_no_ac
     assert arming.phase is Phase.ARMING
     out = on_fault(arming.state, observe(arming.t), CONFIG)
     assert is_zero(out.command) and not out.actions and out.health.streaming and out.health.failsafe == "fault"
+
+
+def test_prestream_lasts_its_full_time_after_a_slow_take_off():
+    d = Drive(CONFIG)
+    d.tick()
+    d.tick()
+    d.vehicle.update(armed=True)
+    d.tick(outcomes=(Outcome(Action.ARM, True),))
+    d.vehicle.update(in_air=True, altitude_m=1.0)
+    d.run(2.0)                                           # climbing slowly
+    d.vehicle.update(altitude_m=2.0)
+    d.tick()
+    assert d.phase is Phase.PRESTREAM
+    asked = [k for k, o in enumerate(d.run(1.5)) if Action.START_OFFBOARD in o.actions]
+    assert len(asked) == 1 and (asked[0] + 1) * DT >= CONFIG.prestream_s - 1e-9
+
+
+def test_start_after_an_operator_hold_that_interrupted_a_pending_offboard_request():
+    d = Drive(CONFIG, armed=True, in_air=True, altitude_m=2.0, holding=True, mode="hold")
+    outs = d.run(1.4)
+    assert any(Action.START_OFFBOARD in o.actions for o in outs) and d.state.pending is Action.START_OFFBOARD
+    assert d.tick(requests=(Request.HOLD,)).actions == (Action.HOLD,) and d.phase is Phase.READY
+    d.tick(requests=(Request.START,))
+    outs = d.run(1.5)
+    assert d.phase is Phase.PRESTREAM and any(Action.START_OFFBOARD in o.actions for o in outs)
+
+
+def test_an_operator_start_is_used_once_a_landing_during_link_loss_does_not_fly_again():
+    d = Drive(replace(CONFIG, auto_start=False))
+    d.tick()
+    d.tick(requests=(Request.START,))
+    assert d.tick().actions == (Action.ARM,)
+    d.vehicle.update(armed=True)
+    d.tick(outcomes=(Outcome(Action.ARM, True),))
+    d.vehicle.update(in_air=True, altitude_m=2.0, mode="hold", holding=True)
+    d.run(1.5)
+    d.vehicle.update(mode="offboard", offboard=True, holding=False)
+    d.tick(outcomes=(Outcome(Action.START_OFFBOARD, True),))
+    assert d.phase is Phase.NAVIGATING
+    d.tick(link_up=False)
+    d.vehicle.update(armed=False, in_air=False, altitude_m=0.0, offboard=False, mode="land")   # landed meanwhile
+    d.tick()
+    assert d.phase is Phase.READY
+    assert not any(o.actions for o in d.run(5.0)) and d.phase is Phase.READY
+
+
+def test_an_operator_start_acts_at_once_even_within_the_retry_delay():
+    d = Drive(CONFIG)
+    d.tick()
+    assert d.tick().actions == (Action.ARM,)
+    d.tick(outcomes=(Outcome(Action.ARM, False, "pre-arm check"),))
+    d.run(0.5)
+    out = d.tick(requests=(Request.START,))
+    assert out.events == ("operator: start",) and not out.health.external_control
+    out = d.tick()
+    assert out.actions == (Action.ARM,) and not out.health.external_control
+
+
+def test_requests_act_only_where_they_mean_something():
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    out = d.tick(requests=(Request.START,))              # already flying this service's mission
+    assert d.phase is Phase.NAVIGATING and out.command is GO and not out.actions
+    assert d.tick(requests=(Request.LAND,)).actions == (Action.LAND,) and d.phase is Phase.READY
+    d.vehicle.update(offboard=False, mode="land")
+    out = d.tick(requests=(Request.HOLD,))               # READY in the air: hold, and nothing else
+    assert out.actions == (Action.HOLD,) and out.command is None
+    assert not any(o.actions or o.command for o in d.run(2.0)) and d.phase is Phase.READY
+    # a start that cannot act yet (stale state) is cancelled by a hold
+    d.tick(requests=(Request.START,), state_age_s=5.0)
+    assert d.tick(requests=(Request.HOLD,), state_age_s=5.0).actions == (Action.HOLD,)
+    assert not any(o.actions or o.command for o in d.run(2.0)) and d.phase is Phase.READY
+    # on the ground, and while the link is back without a fresh state, a hold does nothing
+    ground = Drive(replace(CONFIG, auto_start=False))
+    ground.tick()
+    assert not ground.tick(requests=(Request.HOLD,)).actions
+    lost = Drive(CONFIG)
+    fly_to_navigating(lost)
+    lost.tick(link_up=False)
+    assert not lost.tick(requests=(Request.HOLD,), state_age_s=5.0).actions and lost.phase is Phase.LINK_LOST
+
+
+def test_shutdown_while_someone_else_flies_exits_without_touching_the_vehicle():
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    d.tick(requests=(Request.HOLD,))
+    out = d.tick(shutdown=True)
+    assert d.phase is Phase.DONE and out.exit_code == 0 and not out.actions and out.command is None
+
+
+def test_heartbeat_keeps_its_grid_between_ticks_and_resynchronises_after_a_stall():
+    drive = Drive(CONFIG)
+    beats = []
+    for k in range(1, 14):                               # ticks every 0.375 s: the grid is 0.375 + k s
+        drive.t = k * 0.375 - DT
+        if drive.tick().heartbeat:
+            beats.append(drive.t)
+    assert beats == [0.375, 1.5, 2.625, 3.375, 4.5]
+    drive.t = 6.375 - DT                                 # a stall: the beat after the next one is due now
+    assert drive.tick().heartbeat
+    drive.t = 6.75 - DT
+    assert not drive.tick().heartbeat                    # no burst: the next one is a period later
+    drive.t = 7.375 - DT
+    assert drive.tick().heartbeat
+
+
+def test_the_health_reports_the_link_and_the_events_are_never_empty():
+    d = Drive(CONFIG)
+    out = d.tick()
+    assert out.events == ("autopilot link ready",) and out.health.link_up is True
+    assert d.tick(link_up=False).health.link_up is False
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    assert all(event for o in d.outputs for event in o.events)
+    accepted = Drive(CONFIG, armed=True, in_air=True, altitude_m=2.0, holding=True, mode="hold")
+    accepted.run(1.4)
+    out = accepted.tick(outcomes=(Outcome(Action.START_OFFBOARD, True),))   # the mode has not changed yet
+    assert out.events == () and accepted.phase is Phase.PRESTREAM
