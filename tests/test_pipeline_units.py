@@ -38,3 +38,32 @@ def test_a_holding_follower_is_pushed_away_from_a_trunk():
     assert out.command.velocity_enu_m_s[:2] == pytest.approx([-1.0, 0.0], abs=1e-12)   # saturated at 1 m/s
     without_scan = pipeline.step(HOVER, [], None, 0.05)
     assert without_scan.diagnostics.obstacle_count == 0 and not without_scan.diagnostics.avoidance_enu_m_s.any()
+
+
+def test_the_command_change_is_bounded_from_the_second_tick():
+    pipeline = Pipeline(OnboardConfig())
+    assert not pipeline.step(HOVER, [], None, 0.0).command.velocity_enu_m_s.any()
+    out = pipeline.step(OwnState(0.05, [0.0, 0.0, 2.0], [0.0, 0.0, 0.0], 0.0), [], trunk_at(0.0, 1.5, 0.05), 0.05)
+    assert out.command.velocity_enu_m_s[:2] == pytest.approx([-2.0 * 0.05, 0.0], abs=1e-12)   # a_max · dt
+
+
+def test_altitude_hold_and_heading_along_the_motion_without_neighbours():
+    pipeline = Pipeline(OnboardConfig())
+    low = OwnState(0.0, [0.0, 0.0, 1.8], [0.0, 0.0, 0.0], 0.0)
+    out = pipeline.step(low, [], trunk_at(-math.pi / 2, 1.5), 0.0)     # trunk to the south: pushed north
+    assert out.command.velocity_enu_m_s[2] == pytest.approx(0.2)      # 1/s · 0.2 m below 2 m
+    assert out.command.yaw_rad == pytest.approx(math.pi / 2)
+    still = Pipeline(OnboardConfig()).step(OwnState(0.0, [0.0, 0.0, 0.5], [0.0, 0.0, 0.0], 0.4), [], None, 0.0)
+    assert still.command.velocity_enu_m_s[2] == pytest.approx(0.5) and still.command.yaw_rad == 0.4   # saturated
+
+
+def test_a_scan_is_placed_with_the_pose_at_its_own_time():
+    """The drone flies east at 10 m/s; a scan captured at t = 0 (trunk 2.2 m north, yaw 90°: straight ahead
+    in the body frame) is used at t = 0.1, 1 m further east: the trunk stays at (0, 2.2)."""
+    pipeline = Pipeline(OnboardConfig())
+    pipeline.step(OwnState(0.0, [0.0, 0.0, 2.0], [10.0, 0.0, 0.0], math.pi / 2), [], None, 0.0)
+    now = OwnState(0.1, [1.0, 0.0, 2.0], [10.0, 0.0, 0.0], 0.0)
+    out = pipeline.step(now, [], trunk_at(0.0, 2.2, 0.0), 0.1)
+    clearance = math.hypot(1.0, 2.2) - 1.0
+    away = np.array([1.0, -2.2]) / math.hypot(1.0, 2.2)
+    assert out.diagnostics.avoidance_enu_m_s == pytest.approx((1 / clearance - 1 / 1.5) * away, abs=1e-12)
