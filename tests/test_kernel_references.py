@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from pacnav_onboard.core import scan_obstacles
+from pacnav_onboard.core.messages import Scan
 from pacnav_onboard.core.planning import avoidance, command, navigation, path_metrics, target_selection
 
 CASES = 200
@@ -255,3 +256,36 @@ def test_scan_clusters_against_run_labelling():
         got = scan_obstacles._cluster_nearest(angles, ranges, 8.0, yaw, 0.3, full)
         expected = reference_clusters(angles, ranges, 8.0, yaw, 0.3, full)
         assert got.shape == expected.shape and close(got, expected)   # in the order of their first beams
+
+
+def test_scan_clusters_by_hand_at_their_edges():
+    def clusters(angles, ranges, full_circle=False, gap_m=0.25):
+        return scan_obstacles._cluster_nearest(np.array(angles, float), np.array(ranges, float), 8.0, 0.0, gap_m,
+                                               full_circle)
+
+    assert clusters([0.0, 1.0], [0.0, 8.0]).shape == (0, 2)             # zero and maximum range: no return
+    assert clusters([0.0, 0.0], [1.0, 1.25]).shape == (1, 2)            # exactly the gap apart: one obstacle
+    assert clusters([0.0, 0.0], [1.0, 1.25 + 1e-9]).shape == (2, 2)
+    assert clusters([0.0, 0.01], [2.0, 2.0]).tolist() == [[2.0, 0.0]]   # a tie keeps the first return
+    # across the seam: one beam each side (two clusters only), exactly the gap apart, the first kept on a tie
+    assert clusters([0.0, 1.0, 0.0], [1.0, np.inf, 1.25], full_circle=True).tolist() == [[1.0, 0.0]]
+    tie = clusters([0.0, 1.0, -0.1], [1.0, np.inf, 1.0], full_circle=True, gap_m=0.3)
+    assert tie.tolist() == [[1.0, 0.0]]
+    # the seam needs a return in the first beam: a miss there (zero or maximum range) splits the obstacle
+    for missed in (0.0, 8.0):
+        assert clusters([0.0, 0.1, 1.0, -0.1], [missed, 0.1, np.inf, 0.1], full_circle=True, gap_m=0.3).shape == (2, 2)
+
+
+def test_only_a_full_circle_of_beams_joins_the_last_return_to_the_first():
+    def ends_merged(angles):
+        ranges = np.full(len(angles), np.inf)
+        ranges[[0, -1]] = 0.1                              # close to the drone: the two ends are 0.2 m apart at most
+        points = scan_obstacles.scan_obstacles_enu(Scan(0.0, angles, ranges, 8.0), np.zeros(3), 0.0, 0.3)
+        return len(points) == 1
+
+    degrees = np.deg2rad
+    assert ends_merged(degrees(np.arange(0.0, 360.0, 1.0)))
+    assert ends_merged(degrees(np.arange(-180.0, 180.0, 1.0)))
+    assert not ends_merged(degrees(np.arange(0.0, 359.0, 1.0)))        # one beam short of the circle
+    assert not ends_merged(degrees(np.arange(0.0, 311.0, 1.0)))
+    assert not ends_merged(3.0 + np.linspace(0.0, np.pi, 10))          # a half circle that does not start at 0

@@ -54,5 +54,6 @@ def test_a_track_set_built_from_tracks_gives_them_back():
     assert back.position_enu_m.tolist() == [1.0, 2.0, 3.0] and back.velocity_enu_m_s.tolist() == [0.5, -0.5, 0.1]
     assert back.position_covariance_m2.tolist() == np.diag([1.0, 2.0, 3.0]).tolist()
     assert TrackSet.of(tracks).identities.dtype == np.int64
+    assert TrackSet(**{**VALID[TrackSet], "identities": [9.0, -1.0]}).identities.dtype == np.int64
     empty = TrackSet.of([])
     assert empty.position_enu_m.shape == (0, 3) and empty.position_covariance_m2.shape == (0, 3, 3)

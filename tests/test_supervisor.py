@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from pacnav_onboard.core.messages import VelocityCommand
 from pacnav_onboard.supervisor.supervisor import (
     Action,
+    Health,
     Inputs,
     Outcome,
     Phase,
@@ -266,6 +267,9 @@ def test_fault_failsafe_zeroes_and_holds_only_when_commanding():
     fly_to_navigating(d)
     out = on_fault(d.state, observe(d.t, in_air=True), CONFIG)
     assert is_zero(out.command) and out.actions == (Action.HOLD,) and out.exit_code == 1
+    assert out.health == Health(phase=Phase.NAVIGATING, link_up=True, state_fresh=False, scan_fresh=False,
+                                streaming=True, failsafe="fault", external_control=False)
+    assert out.heartbeat is False and out.events == ("fault: failsafe",)
     idle = Drive(replace(CONFIG, auto_start=False))
     idle.tick()
     out = on_fault(idle.state, observe(idle.t), CONFIG)
