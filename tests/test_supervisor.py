@@ -391,7 +391,7 @@ def test_an_operator_start_acts_at_once_even_within_the_retry_delay():
     out = d.tick(requests=(Request.START,))
     assert out.events == ("operator: start",) and not out.health.external_control
     out = d.tick()
-    assert out.actions == (Action.ARM,) and not out.health.external_control
+    assert out.actions == (Action.ARM,) and out.health.external_control is False
 
 
 def test_requests_act_only_where_they_mean_something():
@@ -454,3 +454,15 @@ def test_the_health_reports_the_link_and_the_events_are_never_empty():
     accepted.run(1.4)
     out = accepted.tick(outcomes=(Outcome(Action.START_OFFBOARD, True),))   # the mode has not changed yet
     assert out.events == () and accepted.phase is Phase.PRESTREAM
+
+
+def test_link_loss_while_idle_reconnects_and_while_stopping_exits():
+    d = Drive(replace(CONFIG, auto_start=False))
+    d.tick()
+    assert d.tick(link_up=False).health.phase is Phase.CONNECTING
+    assert d.tick().health.phase is Phase.READY
+    stopping = Drive(CONFIG)
+    fly_to_navigating(stopping)
+    stopping.tick(shutdown=True)
+    out = stopping.tick(shutdown=True, link_up=False)
+    assert out.health.phase is Phase.DONE and out.exit_code == 0 and out.command is None
