@@ -119,7 +119,7 @@ def test_target_choice_against_set_operations():
 
         mask = target_selection._candidate_mask(distance, newest, oldest, count, radius, min_count, has_previous,
                                                 d_x, d_y, followed)
-        assert mask.tolist() == candidates.tolist()
+        assert mask.dtype == np.bool_ and mask.tolist() == candidates.tolist()
         assert close(target_selection._candidate_scores(gamma, sigma, candidates), scores)
         assert target_selection._first_best(scores, candidates) == (int(rows[np.argmax(scores[rows])]) if rows.size else -1)
         got_mask, got_scores, got_best = target_selection._choose(distance, newest, oldest, count, gamma, sigma, radius,

@@ -57,3 +57,9 @@ def test_a_track_set_built_from_tracks_gives_them_back():
     assert TrackSet(**{**VALID[TrackSet], "identities": [9.0, -1.0]}).identities.dtype == np.int64
     empty = TrackSet.of([])
     assert empty.position_enu_m.shape == (0, 3) and empty.position_covariance_m2.shape == (0, 3, 3)
+
+
+def test_an_isotropic_frame_has_the_variance_of_its_standard_deviation():
+    frame = DetectionFrame.isotropic(0.0, [1.0, 2.0, 3.0], 0.5)
+    assert frame.positions_flu_m.tolist() == [[1.0, 2.0, 3.0]] and frame.identities.tolist() == [-1]
+    assert frame.covariances_m2.tolist() == [(0.25 * np.eye(3)).tolist()]

@@ -23,6 +23,7 @@ def mask(*args, **kwargs):
 
 def test_criterion_i_excludes_neighbours_within_proximity_radius():
     assert mask(inputs([3.9, 4.1], [[0, 0], [0, 0]], [[0, 0], [0, 0]], [5, 5])) == [False, True]
+    assert mask(inputs([4.0], [[0, 0]], [[0, 0]], [5])) == [False]          # on the radius is not beyond it
 
 
 def test_criterion_iii_needs_three_elements():
