@@ -466,3 +466,18 @@ def test_link_loss_while_idle_reconnects_and_while_stopping_exits():
     stopping.tick(shutdown=True)
     out = stopping.tick(shutdown=True, link_up=False)
     assert out.health.phase is Phase.DONE and out.exit_code == 0 and out.command is None
+
+
+def test_the_supervisor_takes_each_setting_from_its_own_field():
+    from pacnav_onboard.config.schema import from_mapping
+    from pacnav_onboard.config.settings import OnboardConfig
+
+    config = from_mapping(OnboardConfig, {
+        "service": {"auto_takeoff": True, "state_timeout_s": 0.3, "scan_timeout_s": 0.7, "takeoff_timeout_s": 25.0,
+                    "retry_delay_s": 2.5, "shutdown_timeout_s": 4.0, "shutdown_action": "land"},
+        "autopilot": {"takeoff_altitude_m": 3.5, "offboard_prestream_s": 1.5}})
+    assert SupervisorConfig.from_config(config) == SupervisorConfig(
+        auto_start=True, state_timeout_s=0.3, scan_timeout_s=0.7, takeoff_altitude_m=3.5, takeoff_timeout_s=25.0,
+        prestream_s=1.5, retry_delay_s=2.5, shutdown_timeout_s=4.0, shutdown_action=Action.LAND)
+    holding = from_mapping(OnboardConfig, {"service": {"shutdown_action": "hold"}})
+    assert SupervisorConfig.from_config(holding).shutdown_action is Action.HOLD
