@@ -125,3 +125,10 @@ def test_navigation_and_avoidance_are_the_same_wherever_the_drone_is():
         c = avoidance_vector(p, obstacles + shift, np.array([0.3, 0.4]), 1.0, 1.5, 1.0, 0.05, 0.05)
         assert np.allclose(c, avoidance_vector(P0, obstacles, np.array([0.3, 0.4]), 1.0, 1.5, 1.0, 0.05, 0.05))
         assert np.linalg.norm(c) > 0
+
+
+def test_heading_edges_and_a_height_without_an_estimate():
+    # neighbours due east: the mean bearing has no north component and still defines the heading
+    assert heading("neighbours", 0.3, np.array([0.0, 1.0]), np.array([[4.0, 0.0], [6.0, 0.0]])) == 0.0
+    assert heading("motion", 0.3, np.array([0.1, 0.0]), np.zeros((0, 2))) == 0.3     # 0.1 m/s is not motion yet
+    assert vertical_speed(math.nan, 2.0, 1.0, 0.5) == 0.0

@@ -21,7 +21,7 @@ def test_an_empty_buffer_has_no_pose():
 
 
 def test_poses_older_than_the_span_are_dropped_and_the_span_itself_is_kept():
-    poses = PoseBuffer(span_s=2.0)
+    poses = PoseBuffer()                     # 2 s
     for t in (0.0, 1.0, 2.0, 3.0):
         poses.add(at(t, 10.0 * t))
     assert x_at(poses, 0.0) == 10.0          # t = 0 is gone: clamped to the oldest kept, t = 1 (3 − 2)
