@@ -132,3 +132,10 @@ def test_heading_edges_and_a_height_without_an_estimate():
     assert heading("neighbours", 0.3, np.array([0.0, 1.0]), np.array([[4.0, 0.0], [6.0, 0.0]])) == 0.0
     assert heading("motion", 0.3, np.array([0.1, 0.0]), np.zeros((0, 2))) == 0.3     # 0.1 m/s is not motion yet
     assert vertical_speed(math.nan, 2.0, 1.0, 0.5) == 0.0
+
+
+def test_avoidance_reads_both_components_of_the_previous_command():
+    # moving east at 0.5 m/s, a trunk to the east: the push turns to one side; a command of only its north
+    # component (0.01 m/s) would be below the repulsion threshold and push straight back
+    c = avoid([[1.75, 0.0]], [0.5, 0.01])
+    assert c[0] < 0 and abs(c[1]) > 0.1

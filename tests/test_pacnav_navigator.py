@@ -32,9 +32,9 @@ def reversing(k):
     return 0.0, 20.0 + 0.5 * (-1) ** k
 
 
-def scores(paths, **planner):
+def scores(paths, followed=None, **planner):
     """Every candidate's eq. (2) score after the histories of `paths` (id → position at epoch k) filled the
-    window, for an uninformed drone at the origin; and the track the navigator follows."""
+    window, for an uninformed drone at the origin following `followed`; and the track it follows then."""
     settings = dataclasses.replace(PlannerSettings(), **planner)
     histories = PathHistories(settings.history_window_s, settings.history_sample_s)
     for k in range(EPOCHS):
@@ -44,7 +44,9 @@ def scores(paths, **planner):
     context = NavigationContext(t_s=(EPOCHS - 1) * SAMPLE_S, position_enu_m=np.zeros(2), velocity_enu_m_s=np.zeros(2),
                                 previous_command_enu_m_s=np.zeros(2), tracks=tracks, histories=histories,
                                 goal_enu_m=None, settings=settings)
-    decision = PacnavNavigator(settings).decide(context)
+    navigator = PacnavNavigator(settings)
+    navigator.target_id = followed
+    decision = navigator.decide(context)
     return decision.candidate_scores, decision.target_id, histories
 
 
@@ -75,3 +77,23 @@ def test_straightness_never_raises_a_negative_persistence():
     # a drone flying back and forth has γ = −1 and no net displacement: γ · straightness would be 0
     aware, _, _ = scores({1: reversing}, loop_aware_persistence=True)
     assert aware == {1: pytest.approx(-1.0)}
+
+
+def test_the_followed_drone_is_kept_within_the_margin_except_by_the_faithful_rules():
+    paths = {1: circling, 2: zigzagging}
+    plain, best, _ = scores(paths, loop_aware_persistence=False)
+    assert best == 1 and 0 < plain[1] - plain[2] < 0.5
+    assert scores(paths, followed=2, loop_aware_persistence=False, switching_margin=0.5)[1] == 2
+    assert scores(paths, followed=2, loop_aware_persistence=False, switching_margin=0.1)[1] == 1
+    assert scores(paths, followed=2, loop_aware_persistence=False, switching_margin=0.5, faithful=True)[1] == 1
+
+
+def test_an_informed_drone_aims_at_the_goal():
+    histories = PathHistories(4.0, 0.5)
+    histories.update(TrackSet.of([]), 0.0)
+    context = NavigationContext(t_s=0.0, position_enu_m=np.zeros(2), velocity_enu_m_s=np.zeros(2),
+                                previous_command_enu_m_s=np.zeros(2), tracks=TrackSet.of([]), histories=histories,
+                                goal_enu_m=np.array([30.0, 40.0]), settings=PlannerSettings())
+    decision = PacnavNavigator(PlannerSettings()).decide(context)
+    assert decision.target_id is None and decision.target_enu_m.tolist() == [30.0, 40.0]
+    assert decision.navigation_enu_m_s == pytest.approx(0.3 * 1.2 * 1.5 * np.array([0.6, 0.8]))

@@ -37,4 +37,5 @@ def test_a_pose_with_the_same_time_replaces_the_last_and_an_older_one_is_ignored
     poses.add(at(2.0, 7.0, yaw_rad=0.5))
     position, yaw = poses.pose_at(1.5)
     assert position.tolist() == pytest.approx([6.0, 0.0, 2.0]) and yaw == pytest.approx(0.25)
-    assert poses.pose_at(5.0)[1] == 0.5
+    position, yaw = poses.pose_at(5.0)                  # beyond the newest: the newest
+    assert position.tolist() == [7.0, 0.0, 2.0] and yaw == 0.5
