@@ -97,3 +97,40 @@ def test_an_informed_drone_aims_at_the_goal():
     decision = PacnavNavigator(PlannerSettings()).decide(context)
     assert decision.target_id is None and decision.target_enu_m.tolist() == [30.0, 40.0]
     assert decision.navigation_enu_m_s == pytest.approx(0.3 * 1.2 * 1.5 * np.array([0.6, 0.8]))
+
+
+def track_set(positions_by_id, t_s):
+    return TrackSet.of(Track(i, t_s, np.array([*xy, 2.0]), np.zeros(3), np.eye(3)) for i, xy in positions_by_id.items())
+
+
+def decide(navigator, histories, tracks, t_s):
+    return navigator.decide(NavigationContext(t_s=t_s, position_enu_m=np.zeros(2), velocity_enu_m_s=np.zeros(2),
+                                              previous_command_enu_m_s=np.zeros(2), tracks=tracks,
+                                              histories=histories, goal_enu_m=None, settings=PlannerSettings()))
+
+
+def test_the_target_is_the_newest_history_element_and_is_remembered():
+    navigator, histories = PacnavNavigator(PlannerSettings()), PathHistories(4.0, SAMPLE_S)
+    for k in range(EPOCHS):
+        histories.update(track_set({1: zigzagging(k)}, k * SAMPLE_S), k * SAMPLE_S)
+    now = (EPOCHS - 1) * SAMPLE_S + 0.2                  # between two samples: the track has moved on
+    moved = track_set({1: (zigzagging(EPOCHS - 1)[0] + 0.2, 5.0)}, now)
+    histories.update(moved, now)
+    decision = decide(navigator, histories, moved, now)
+    assert decision.target_id == 1 and navigator.target_id == 1
+    assert decision.target_enu_m.tolist() == list(zigzagging(EPOCHS - 1))   # d_i[k] = [H_ij*]_1, eq. (1)
+
+
+def test_a_followed_drone_is_kept_without_candidates_and_aimed_at_directly_before_its_first_sample():
+    navigator, histories = PacnavNavigator(PlannerSettings()), PathHistories(4.0, SAMPLE_S)
+    histories.update(track_set({1: (20.0, 0.0)}, 0.0), 0.0)
+    tracks = track_set({1: (20.0, 0.0), 2: (2.0, 1.0)}, 0.2)   # 2 appeared between samples, within R^f
+    histories.update(tracks, 0.2)
+    navigator.target_id = 2
+    decision = decide(navigator, histories, tracks, 0.2)
+    assert decision.candidate_scores == {}                  # 1 has one sample, 2 none: no candidates
+    assert decision.target_id == 2 and decision.target_enu_m.tolist() == [2.0, 1.0]
+    navigator.target_id = None
+    holding = decide(navigator, histories, tracks, 0.2)    # nobody followed and no candidates: hold
+    assert holding.target_id is None and holding.target_enu_m is None and holding.candidate_scores == {}
+    assert holding.navigation_enu_m_s.tolist() == [0.0, 0.0] and navigator.target_id is None
