@@ -60,6 +60,7 @@ def test_path_steps_against_array_differences():
         samples, threshold = histories(rng), float(rng.choice([1e-12, 0.02, 0.3]))
         got = path_metrics._path_steps(samples, threshold)
         assert all(close(g, r) for g, r in zip(got, reference_steps(samples, threshold), strict=True))
+        assert got[1].dtype == np.bool_ and got[3].dtype == np.int64     # valid, element_count
 
 
 def test_persistence_straightness_and_similarity_against_their_equations():

@@ -8,7 +8,8 @@ import pytest
 from pacnav_onboard.core.planning.avoidance import avoidance_vector
 from pacnav_onboard.core.planning.command import heading, horizontal_command, saturate, vertical_speed
 from pacnav_onboard.core.messages import Scan
-from pacnav_onboard.core.planning.navigation import informed_navigation, informed_slowdown, uninformed_navigation
+from pacnav_onboard.core.planning.navigation import (horizontal_distances, informed_navigation, informed_slowdown,
+                                                      uninformed_navigation)
 from pacnav_onboard.core.scan_obstacles import scan_obstacles_enu
 
 P0 = np.zeros(2)
@@ -139,3 +140,8 @@ def test_avoidance_reads_both_components_of_the_previous_command():
     # component (0.01 m/s) would be below the repulsion threshold and push straight back
     c = avoid([[1.75, 0.0]], [0.5, 0.01])
     assert c[0] < 0 and abs(c[1]) > 0.1
+
+
+def test_horizontal_distances_ignore_the_height():
+    positions = np.array([[6.0, -1.0, 9.0], [3.0, 3.0, -2.0]])
+    assert horizontal_distances(positions, np.array([3.0, -1.0])).tolist() == [3.0, 4.0]
