@@ -8,7 +8,8 @@ import pytest
 from pacnav_onboard.core.planning.avoidance import avoidance_vector
 from pacnav_onboard.core.planning.command import heading, horizontal_command, saturate, vertical_speed
 from pacnav_onboard.core.messages import Scan
-from pacnav_onboard.core.planning.navigation import informed_navigation, informed_slowdown, uninformed_navigation
+from pacnav_onboard.core.planning.navigation import (horizontal_distances, informed_navigation, informed_slowdown,
+                                                      uninformed_navigation)
 from pacnav_onboard.core.scan_obstacles import scan_obstacles_enu
 
 P0 = np.zeros(2)
@@ -108,3 +109,39 @@ def test_scan_without_returns_gives_no_obstacles():
     scan = Scan(0.0, [0.0, 0.1, 0.2], [np.inf, np.nan, 40.0], 30.0)
     assert scan_obstacles_enu(scan, np.zeros(3), 0.0, 0.3).shape == (0, 2)
 
+
+
+def test_navigation_and_avoidance_are_the_same_wherever_the_drone_is():
+    """Moving the drone, its goal, target, neighbours and obstacles by the same offset changes nothing."""
+    offset = np.array([3.0, -7.0])
+    goal, target = np.array([30.0, 4.0]), np.array([2.0, 9.0])
+    neighbours, obstacles = np.array([[1.0, 3.5], [-2.0, 0.5]]), np.array([[1.2, 1.0], [-0.4, -1.3]])
+    for p in (P0, offset):
+        shift = p - P0
+        informed = informed_navigation(p, goal + shift, 0.5, 1.2, 1.5)
+        assert np.allclose(informed, 0.5 * 1.2 * 1.5 * goal / np.linalg.norm(goal))
+        uninformed = uninformed_navigation(p, target + shift, neighbours + shift, 1.2, 1.5, 1.0, 4.0)
+        assert np.allclose(uninformed, uninformed_navigation(P0, target, neighbours, 1.2, 1.5, 1.0, 4.0))
+        assert uninformed[1] > 0 and np.linalg.norm(uninformed) < 1.8   # the neighbour ahead slows it
+        c = avoidance_vector(p, obstacles + shift, np.array([0.3, 0.4]), 1.0, 1.5, 1.0, 0.05, 0.05)
+        assert np.allclose(c, avoidance_vector(P0, obstacles, np.array([0.3, 0.4]), 1.0, 1.5, 1.0, 0.05, 0.05))
+        assert np.linalg.norm(c) > 0
+
+
+def test_heading_edges_and_a_height_without_an_estimate():
+    # neighbours due east: the mean bearing has no north component and still defines the heading
+    assert heading("neighbours", 0.3, np.array([0.0, 1.0]), np.array([[4.0, 0.0], [6.0, 0.0]])) == 0.0
+    assert heading("motion", 0.3, np.array([0.1, 0.0]), np.zeros((0, 2))) == 0.3     # 0.1 m/s is not motion yet
+    assert vertical_speed(math.nan, 2.0, 1.0, 0.5) == 0.0
+
+
+def test_avoidance_reads_both_components_of_the_previous_command():
+    # moving east at 0.5 m/s, a trunk to the east: the push turns to one side; a command of only its north
+    # component (0.01 m/s) would be below the repulsion threshold and push straight back
+    c = avoid([[1.75, 0.0]], [0.5, 0.01])
+    assert c[0] < 0 and abs(c[1]) > 0.1
+
+
+def test_horizontal_distances_ignore_the_height():
+    positions = np.array([[6.0, -1.0, 9.0], [3.0, 3.0, -2.0]])
+    assert horizontal_distances(positions, np.array([3.0, -1.0])).tolist() == [3.0, 4.0]

@@ -10,12 +10,14 @@ from pacnav_onboard.config.settings import OnboardConfig, ServiceSettings
 from pacnav_onboard.core.messages import VelocityCommand
 from pacnav_onboard.supervisor.supervisor import (
     Action,
+    Health,
     Inputs,
     Outcome,
     Phase,
     Request,
     SupervisorState,
     on_fault,
+    shutdown_action,
     step,
 )
 
@@ -269,6 +271,9 @@ def test_fault_failsafe_zeroes_and_holds_only_when_commanding():
     fly_to_navigating(d)
     out = on_fault(d.state, observe(d.t, in_air=True), CONFIG)
     assert is_zero(out.command) and out.actions == (Action.HOLD,) and out.exit_code == 1
+    assert out.health == Health(phase=Phase.NAVIGATING, link_up=True, state_fresh=False, scan_fresh=False,
+                                streaming=True, failsafe="fault", external_control=False)
+    assert out.heartbeat is False and out.events == ("fault: failsafe",)
     idle = Drive(configured(auto_takeoff=False))
     idle.tick()
     out = on_fault(idle.state, observe(idle.t), CONFIG)
@@ -300,3 +305,173 @@ def test_never_streams_motion_unless_navigating_with_fresh_inputs_and_never_with
         if state.phase is Phase.DONE:
             assert out.exit_code == 0
             break
+
+
+def test_each_input_is_judged_by_its_own_timeout_and_the_timeout_itself_is_fresh():
+    d = Drive(configured(state_timeout_s=0.25, scan_timeout_s=1.0))
+    fly_to_navigating(d)
+    checks = (
+        (dict(state_age_s=0.25, scan_age_s=1.0), None),             # both exactly at their timeout
+        (dict(state_age_s=0.5, scan_age_s=0.05), "state_stale"),    # within the scan timeout, not its own
+        (dict(state_age_s=0.02, scan_age_s=0.5), None),             # within its own, beyond the state timeout
+        (dict(state_age_s=0.02, scan_age_s=1.0 + 1e-9), "scan_stale"),
+        (dict(state_age_s=0.25 + 1e-9, scan_age_s=0.05), "state_stale"),
+    )
+    for ages, failsafe in checks:
+        out = d.tick(**ages)
+        assert d.phase is Phase.NAVIGATING, ages
+        assert out.health.failsafe == failsafe, ages
+        assert out.command is GO if failsafe is None else is_zero(out.command), ages
+        assert out.health.state_fresh is (failsafe != "state_stale") and out.health.scan_fresh is (failsafe != "scan_stale")
+
+
+def test_fault_while_flying_uncommanded_or_commanding_on_the_ground_starts_no_action():
+    # READY in the air: someone else flies the vehicle; a crash here must not send it a hold
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    d.tick(requests=(Request.HOLD,))
+    assert d.phase is Phase.READY
+    out = on_fault(d.state, observe(d.t, in_air=True), CONFIG)
+    assert out.command is None and not out.actions and not out.health.streaming
+    # arming on the ground: zero velocity, but no hold or land for a vehicle that is not flying
+    arming = Drive(CONFIG)
+    arming.tick()
+    arming.tick()
+    assert arming.phase is Phase.ARMING
+    out = on_fault(arming.state, observe(arming.t), CONFIG)
+    assert is_zero(out.command) and not out.actions and out.health.streaming and out.health.failsafe == "fault"
+
+
+def test_prestream_lasts_its_full_time_after_a_slow_take_off():
+    d = Drive(CONFIG)
+    d.tick()
+    d.tick()
+    d.vehicle.update(armed=True)
+    d.tick(outcomes=(Outcome(Action.ARM, True),))
+    d.vehicle.update(in_air=True, altitude_m=1.0)
+    d.run(2.0)                                           # climbing slowly
+    d.vehicle.update(altitude_m=2.0)
+    d.tick()
+    assert d.phase is Phase.PRESTREAM
+    asked = [k for k, o in enumerate(d.run(1.5)) if Action.START_OFFBOARD in o.actions]
+    assert len(asked) == 1 and (asked[0] + 1) * DT >= CONFIG.autopilot.offboard_prestream_s - 1e-9
+
+
+def test_start_after_an_operator_hold_that_interrupted_a_pending_offboard_request():
+    d = Drive(CONFIG, armed=True, in_air=True, altitude_m=2.0, holding=True, mode="hold")
+    outs = d.run(1.4)
+    assert any(Action.START_OFFBOARD in o.actions for o in outs) and d.state.pending is Action.START_OFFBOARD
+    assert d.tick(requests=(Request.HOLD,)).actions == (Action.HOLD,) and d.phase is Phase.READY
+    d.tick(requests=(Request.START,))
+    outs = d.run(1.5)
+    assert d.phase is Phase.PRESTREAM and any(Action.START_OFFBOARD in o.actions for o in outs)
+
+
+def test_an_operator_start_is_used_once_a_landing_during_link_loss_does_not_fly_again():
+    d = Drive(configured(auto_takeoff=False))
+    d.tick()
+    d.tick(requests=(Request.START,))
+    assert d.tick().actions == (Action.ARM,)
+    d.vehicle.update(armed=True)
+    d.tick(outcomes=(Outcome(Action.ARM, True),))
+    d.vehicle.update(in_air=True, altitude_m=2.0, mode="hold", holding=True)
+    d.run(1.5)
+    d.vehicle.update(mode="offboard", offboard=True, holding=False)
+    d.tick(outcomes=(Outcome(Action.START_OFFBOARD, True),))
+    assert d.phase is Phase.NAVIGATING
+    d.tick(link_up=False)
+    d.vehicle.update(armed=False, in_air=False, altitude_m=0.0, offboard=False, mode="land")   # landed meanwhile
+    d.tick()
+    assert d.phase is Phase.READY
+    assert not any(o.actions for o in d.run(5.0)) and d.phase is Phase.READY
+
+
+def test_an_operator_start_acts_at_once_even_within_the_retry_delay():
+    d = Drive(CONFIG)
+    d.tick()
+    assert d.tick().actions == (Action.ARM,)
+    d.tick(outcomes=(Outcome(Action.ARM, False, "pre-arm check"),))
+    d.run(0.5)
+    out = d.tick(requests=(Request.START,))
+    assert out.events == ("operator: start",) and not out.health.external_control
+    out = d.tick()
+    assert out.actions == (Action.ARM,) and out.health.external_control is False
+
+
+def test_requests_act_only_where_they_mean_something():
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    out = d.tick(requests=(Request.START,))              # already flying this service's mission
+    assert d.phase is Phase.NAVIGATING and out.command is GO and not out.actions
+    assert d.tick(requests=(Request.LAND,)).actions == (Action.LAND,) and d.phase is Phase.READY
+    d.vehicle.update(offboard=False, mode="land")
+    out = d.tick(requests=(Request.HOLD,))               # READY in the air: hold, and nothing else
+    assert out.actions == (Action.HOLD,) and out.command is None
+    assert not any(o.actions or o.command for o in d.run(2.0)) and d.phase is Phase.READY
+    # a start that cannot act yet (stale state) is cancelled by a hold
+    d.tick(requests=(Request.START,), state_age_s=5.0)
+    assert d.tick(requests=(Request.HOLD,), state_age_s=5.0).actions == (Action.HOLD,)
+    assert not any(o.actions or o.command for o in d.run(2.0)) and d.phase is Phase.READY
+    # on the ground, and while the link is back without a fresh state, a hold does nothing
+    ground = Drive(configured(auto_takeoff=False))
+    ground.tick()
+    assert not ground.tick(requests=(Request.HOLD,)).actions
+    lost = Drive(CONFIG)
+    fly_to_navigating(lost)
+    lost.tick(link_up=False)
+    assert not lost.tick(requests=(Request.HOLD,), state_age_s=5.0).actions and lost.phase is Phase.LINK_LOST
+
+
+def test_shutdown_while_someone_else_flies_exits_without_touching_the_vehicle():
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    d.tick(requests=(Request.HOLD,))
+    out = d.tick(shutdown=True)
+    assert d.phase is Phase.DONE and out.exit_code == 0 and not out.actions and out.command is None
+
+
+def test_heartbeat_keeps_its_grid_between_ticks_and_resynchronises_after_a_stall():
+    drive = Drive(CONFIG)
+    beats = []
+    for k in range(1, 14):                               # ticks every 0.375 s: the grid is 0.375 + k s
+        drive.t = k * 0.375 - DT
+        if drive.tick().heartbeat:
+            beats.append(drive.t)
+    assert beats == [0.375, 1.5, 2.625, 3.375, 4.5]
+    drive.t = 6.375 - DT                                 # a stall: the beat after the next one is due now
+    assert drive.tick().heartbeat
+    drive.t = 6.75 - DT
+    assert not drive.tick().heartbeat                    # no burst: the next one is a period later
+    drive.t = 7.375 - DT
+    assert drive.tick().heartbeat
+
+
+def test_the_health_reports_the_link_and_the_events_are_never_empty():
+    d = Drive(CONFIG)
+    out = d.tick()
+    assert out.events == ("autopilot link ready",) and out.health.link_up is True
+    assert d.tick(link_up=False).health.link_up is False
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    assert all(event for o in d.outputs for event in o.events)
+    accepted = Drive(CONFIG, armed=True, in_air=True, altitude_m=2.0, holding=True, mode="hold")
+    accepted.run(1.4)
+    out = accepted.tick(outcomes=(Outcome(Action.START_OFFBOARD, True),))   # the mode has not changed yet
+    assert out.events == () and accepted.phase is Phase.PRESTREAM
+
+
+def test_link_loss_while_idle_reconnects_and_while_stopping_exits():
+    d = Drive(configured(auto_takeoff=False))
+    d.tick()
+    assert d.tick(link_up=False).health.phase is Phase.CONNECTING
+    assert d.tick().health.phase is Phase.READY
+    stopping = Drive(CONFIG)
+    fly_to_navigating(stopping)
+    stopping.tick(shutdown=True)
+    out = stopping.tick(shutdown=True, link_up=False)
+    assert out.health.phase is Phase.DONE and out.exit_code == 0 and out.command is None
+
+
+def test_the_shutdown_action_is_the_configured_one():
+    assert shutdown_action(configured(shutdown_action="land")) is Action.LAND
+    assert shutdown_action(configured(shutdown_action="hold")) is Action.HOLD

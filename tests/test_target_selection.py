@@ -23,6 +23,7 @@ def mask(*args, **kwargs):
 
 def test_criterion_i_excludes_neighbours_within_proximity_radius():
     assert mask(inputs([3.9, 4.1], [[0, 0], [0, 0]], [[0, 0], [0, 0]], [5, 5])) == [False, True]
+    assert mask(inputs([4.0], [[0, 0]], [[0, 0]], [5])) == [False]          # on the radius is not beyond it
 
 
 def test_criterion_iii_needs_three_elements():
@@ -67,3 +68,29 @@ def test_argmax_and_switching_margin():
     assert chosen([1.0, 1.0, 5.0]) == 10                             # the first on a tie
     nobody = inputs([1, 1, 1], STILL, STILL, [5, 5, 5])
     assert choose(nobody, followed=10, margin=0.3).row == -1
+
+
+def test_criterion_ii_keeps_a_drone_no_closer_to_the_previous_target():
+    previous = np.array([10.0, 0.0])
+    # 10 flew across (from y=−5 to y=5: equally far from the previous target), 11 hovered: neither is closer
+    candidates = inputs([6, 6], [[0, 5], [3, 3]], [[0, -5], [3, 3]], [5, 5])
+    assert mask(candidates, previous) == [True, True]
+
+
+def test_a_followed_drone_that_is_no_candidate_is_not_kept_by_the_margin():
+    # 10 is followed and scores best, but it came within the proximity radius: 11 is the only candidate
+    candidates = inputs([1, 6], STILL[:2], STILL[:2], [5, 5])
+    choice = choose(candidates, followed=10, persistence=[5.0, 1.0], margin=0.3)
+    assert choice.mask.tolist() == [False, True] and choice.row == 1
+
+
+def test_the_margin_keeps_a_followed_drone_in_any_row_and_a_lead_of_exactly_the_margin_switches():
+    candidates = inputs([6, 6, 1], STILL, STILL, [5, 5, 5])
+    ids = candidates.track_ids
+
+    def chosen(gamma, followed, margin):
+        return ids[choose(candidates, followed=followed, persistence=gamma, margin=margin).row]
+
+    assert chosen([1.2, 1.0, 5.0], followed=11, margin=0.3) == 11    # the best is row 0, the followed row 1
+    assert chosen([1.5, 1.0, 5.0], followed=11, margin=0.5) == 10    # ahead by exactly the margin
+    assert chosen([1.5, 1.0, 5.0], followed=11, margin=0.75) == 11
