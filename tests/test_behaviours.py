@@ -148,9 +148,14 @@ def test_regroup_is_bounded_in_time_and_followed_by_going_on():
     assert regroup_step(regroup, 1.0 + S.regroup_wait_s + S.regroup_cooldown_s, []) is not None
 
 
+def test_regroup_never_waits_for_neighbours_it_has_never_seen():
+    regroup = Regroup()
+    assert regroup_step(regroup, 0.0, []) is None and regroup_step(regroup, 20.0, []) is None
+
+
 def test_regroup_ends_as_soon_as_the_neighbours_are_back():
     regroup = Regroup()
-    regroup_step(regroup, 0.0, [])
+    regroup_step(regroup, 0.0, [[-12.0, 0.0]])
     assert regroup_step(regroup, 1.0, []) is not None
     assert regroup_step(regroup, 2.0, [[-3.0, 0.0]]) is None
     assert regroup_step(regroup, 2.1, []) is not None           # no cooldown after a regroup that worked

@@ -32,8 +32,8 @@ class Regroup:
 
     def navigate(self, t_s: float, position_enu_m: np.ndarray, neighbours_enu_m: np.ndarray,
                  distances_m: np.ndarray, settings: PlannerSettings) -> np.ndarray | None:
-        """n back towards the neighbours while regrouping (zero when stopped or with nowhere to go back
-        to), or None when the drone should go on towards the goal."""
+        """n back towards the neighbours while regrouping (zero when stopped), or None when the drone
+        should go on towards the goal (also when it has never seen a neighbour: a drone flying alone)."""
         s = settings
         # hysteresis: a regroup starts when the neighbours fall beyond regroup_distance_m and ends only
         # when they are back within regroup_rejoin_m, close enough to see the drone lead off again
@@ -41,7 +41,7 @@ class Regroup:
         kept = int(np.count_nonzero(distances_m <= radius))
         if len(neighbours_enu_m):
             self.last_centroid_enu_m = np.mean(neighbours_enu_m, axis=0)
-        if kept >= s.regroup_min_neighbours:
+        if kept >= s.regroup_min_neighbours or self.last_centroid_enu_m is None:   # none ever seen: none to wait for
             self.waiting_since_s = None
             return None
         if self.waiting_since_s is None:
@@ -52,7 +52,7 @@ class Regroup:
             self.waiting_since_s = None
             self.going_until_s = t_s + s.regroup_cooldown_s
             return None
-        if self.last_centroid_enu_m is None or s.regroup_return_speed_m_s == 0.0:
+        if s.regroup_return_speed_m_s == 0.0:
             return np.zeros(2)
         # K^n (a_n − p_i) towards the centroid, scaled to the return speed at full look-ahead
         scale = s.regroup_return_speed_m_s / (s.navigation_gain * s.lookahead_m)
