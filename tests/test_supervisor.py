@@ -126,7 +126,7 @@ def test_stale_scan_or_state_or_missing_command_streams_zero_velocity_within_one
         assert d.tick().command is GO
 
 
-def test_link_loss_stops_the_stream_until_link_and_a_fresh_state_are_back():
+def test_link_loss_stops_the_stream_and_a_hold_found_afterwards_is_not_overridden():
     d = Drive(CONFIG)
     fly_to_navigating(d)
     d.vehicle.update(link_up=False, state_age_s=math.inf)
@@ -134,10 +134,14 @@ def test_link_loss_stops_the_stream_until_link_and_a_fresh_state_are_back():
     assert d.phase is Phase.LINK_LOST
     d.vehicle.update(link_up=True)           # heartbeat back, no new local position yet
     assert all(o.command is None for o in d.run(1.0))
-    d.vehicle.update(state_age_s=0.01)       # PX4 fell back to hold meanwhile
+    d.vehicle.update(state_age_s=0.01)       # PX4 fell back to hold meanwhile, or a pilot chose it
     d.vehicle.update(offboard=False, holding=True, mode="hold")
-    out = d.tick()
-    assert d.phase is Phase.PRESTREAM and is_zero(out.command)
+    outs = d.run(5.0)
+    assert d.phase is Phase.READY and d.state.external          # the hold is not overridden
+    assert all(o.command is None and not o.actions for o in outs)
+    d.tick(requests=(Request.START,))                            # the operator takes it back
+    outs = d.run(1.5)
+    assert d.phase is Phase.PRESTREAM and any(Action.START_OFFBOARD in o.actions for o in outs)
 
 
 def test_link_back_still_offboard_resumes_navigation():

@@ -7,7 +7,7 @@ log events. No I/O and no clock: everything is in the arguments, so every failsa
 
     CONNECTING ─link+fresh state─▶ READY ─start─▶ ARMING ─armed─▶ TAKING_OFF ─height─▶ PRESTREAM
     PRESTREAM ─streamed ≥ prestream_s → ask offboard; autopilot reports offboard─▶ NAVIGATING
-    commanding phases ─heartbeat lost─▶ LINK_LOST ─link+fresh state─▶ NAVIGATING | PRESTREAM | READY
+    commanding phases ─heartbeat lost─▶ LINK_LOST ─link+fresh state─▶ NAVIGATING (still offboard) | READY
     commanding phases ─someone else changed the mode─▶ READY (external: no more commands until START)
     any phase ─shutdown─▶ STOPPING (zero velocity, hold or land) ─outcome or deadline─▶ DONE
 """
@@ -205,8 +205,10 @@ RULES: tuple[_Rule, ...] = (
           None, Action.START_OFFBOARD, "asking for offboard", retry=True),
     _Rule(Phase.LINK_LOST, lambda t: t.i.link_up and t.state_fresh and t.i.offboard, Phase.NAVIGATING,
           event="link back, still offboard: navigating"),
-    _Rule(Phase.LINK_LOST, lambda t: t.i.link_up and t.state_fresh and t.i.in_air and t.i.holding, Phase.PRESTREAM,
-          event="link back, autopilot holding: re-entering offboard"),
+    # A hold found after the outage may be the autopilot's failsafe or a pilot's choice: nothing tells them
+    # apart, so the service does not take the vehicle back by itself (an operator START does).
+    _Rule(Phase.LINK_LOST, lambda t: t.i.link_up and t.state_fresh and t.i.in_air and t.i.holding, Phase.READY,
+          event="link back, autopilot holding: not re-entering offboard until START", gives_up=True),
     _Rule(Phase.LINK_LOST, lambda t: t.i.link_up and t.state_fresh and not t.i.in_air, Phase.READY,
           event="link back, on the ground"),
     _Rule(Phase.LINK_LOST, lambda t: t.i.link_up and t.state_fresh, Phase.READY,
