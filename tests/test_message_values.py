@@ -63,3 +63,4 @@ def test_an_isotropic_frame_has_the_variance_of_its_standard_deviation():
     frame = DetectionFrame.isotropic(0.0, [1.0, 2.0, 3.0], 0.5)
     assert frame.positions_flu_m.tolist() == [[1.0, 2.0, 3.0]] and frame.identities.tolist() == [-1]
     assert frame.covariances_m2.tolist() == [(0.25 * np.eye(3)).tolist()]
+    assert DetectionFrame.isotropic(0.0, [[1.0, 2.0, 3.0]], 0.5, identities=[7]).identities.tolist() == [7]
