@@ -1,4 +1,4 @@
-"""What a run and a batch of runs measured (docs/design.md §7): collisions, arrival (of the swarm and of
+"""What a run and a batch of runs measured (docs/design.md §6; the JSON is §7): collisions, arrival (of the swarm and of
 each drone), separation, clearance, why a failed run failed (`FAILURE_CLASSES`), target switches and
 losses, time without tracks and speed, computed from recorded trajectories by pure functions, and the
 metrics JSON whose keys `METRICS_KEYS` and `PER_RUN_KEYS` fix.

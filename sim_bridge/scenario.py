@@ -5,7 +5,7 @@ that name their key path. `python -m sim_bridge.scenario` prints the commented r
 `config/scenarios/README.md` embeds.
 
 Frames: all positions here are in the world frame (ENU, metres, origin at the arena's south-west corner).
-Each drone's local frame has its origin at its own start point (docs/design.md §6).
+Each drone's local frame has its origin on the ground below its start point (docs/design.md §6).
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
-"""Every compiled kernel gives what its Python original gives (the hardened service runs the originals,
-the simulator the compiled code: docs/design.md §2, pacnav_onboard/core/compiled.py)."""
+"""Every compiled kernel gives what its Python original gives (the service and the simulator both run
+the compiled code; the originals are what the tests and mutation testing read: docs/design.md §2,
+pacnav_onboard/core/compiled.py)."""
 
 import math
 

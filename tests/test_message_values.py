@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from pacnav_onboard.core.messages import DetectionFrame, OwnState, Scan, Track, TrackSet, VelocityCommand
+from tests.builders import track_set
 
 VALID = {
     DetectionFrame: dict(t_s=1, positions_flu_m=np.zeros((2, 3)), covariances_m2=np.zeros((2, 3, 3)),
@@ -49,13 +50,13 @@ def test_a_scan_needs_a_finite_positive_maximum_range():
 def test_a_track_set_built_from_tracks_gives_them_back():
     tracks = [Track(3, 1.5, np.array([1.0, 2.0, 3.0]), np.array([0.5, -0.5, 0.1]), np.diag([1.0, 2.0, 3.0]),
                     identity=9, last_update_s=1.25)]
-    (back,) = TrackSet.of(tracks)
+    (back,) = track_set(tracks)
     assert (back.track_id, back.t_s, back.identity, back.last_update_s) == (3, 1.5, 9, 1.25)
     assert back.position_enu_m.tolist() == [1.0, 2.0, 3.0] and back.velocity_enu_m_s.tolist() == [0.5, -0.5, 0.1]
     assert back.position_covariance_m2.tolist() == np.diag([1.0, 2.0, 3.0]).tolist()
-    assert TrackSet.of(tracks).identities.dtype == np.int64
+    assert track_set(tracks).identities.dtype == np.int64
     assert TrackSet(**{**VALID[TrackSet], "identities": [9.0, -1.0]}).identities.dtype == np.int64
-    empty = TrackSet.of([])
+    empty = track_set([])
     assert empty.position_enu_m.shape == (0, 3) and empty.position_covariance_m2.shape == (0, 3, 3)
 
 

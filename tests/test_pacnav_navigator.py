@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 
 from pacnav_onboard.config.settings import PlannerSettings
-from pacnav_onboard.core.messages import Track, TrackSet
+from pacnav_onboard.core.messages import Track
 from pacnav_onboard.core.planning.navigator import NavigationContext
 from pacnav_onboard.core.planning.pacnav import PacnavNavigator
 from pacnav_onboard.core.planning.path_history import PathHistories
 from pacnav_onboard.core.planning.path_metrics import path_persistence, path_similarity, path_steps
+from tests.builders import track_set
 
 SAMPLE_S = 0.5
 EPOCHS = 9                     # a 4 s window sampled every 0.5 s
@@ -38,7 +39,7 @@ def scores(paths, followed=None, **planner):
     settings = dataclasses.replace(PlannerSettings(), **planner)
     histories = PathHistories(settings.history_window_s, settings.history_sample_s)
     for k in range(EPOCHS):
-        tracks = TrackSet.of(Track(i, k * SAMPLE_S, np.array([*path(k), 2.0]), np.zeros(3), np.eye(3))
+        tracks = track_set(Track(i, k * SAMPLE_S, np.array([*path(k), 2.0]), np.zeros(3), np.eye(3))
                              for i, path in paths.items())
         histories.update(tracks, k * SAMPLE_S)
     context = NavigationContext(t_s=(EPOCHS - 1) * SAMPLE_S, position_enu_m=np.zeros(2), velocity_enu_m_s=np.zeros(2),
@@ -90,17 +91,17 @@ def test_the_followed_drone_is_kept_within_the_margin_except_by_the_faithful_rul
 
 def test_an_informed_drone_aims_at_the_goal():
     histories = PathHistories(4.0, 0.5)
-    histories.update(TrackSet.of([]), 0.0)
+    histories.update(track_set([]), 0.0)
     context = NavigationContext(t_s=0.0, position_enu_m=np.zeros(2), velocity_enu_m_s=np.zeros(2),
-                                previous_command_enu_m_s=np.zeros(2), tracks=TrackSet.of([]), histories=histories,
+                                previous_command_enu_m_s=np.zeros(2), tracks=track_set([]), histories=histories,
                                 goal_enu_m=np.array([30.0, 40.0]), settings=PlannerSettings())
     decision = PacnavNavigator(PlannerSettings()).decide(context)
     assert decision.target_id is None and decision.target_enu_m.tolist() == [30.0, 40.0]
     assert decision.navigation_enu_m_s == pytest.approx(0.3 * 1.2 * 1.5 * np.array([0.6, 0.8]))
 
 
-def track_set(positions_by_id, t_s):
-    return TrackSet.of(Track(i, t_s, np.array([*xy, 2.0]), np.zeros(3), np.eye(3)) for i, xy in positions_by_id.items())
+def tracks_at(positions_by_id, t_s):
+    return track_set(Track(i, t_s, np.array([*xy, 2.0]), np.zeros(3), np.eye(3)) for i, xy in positions_by_id.items())
 
 
 def decide(navigator, histories, tracks, t_s):
@@ -112,9 +113,9 @@ def decide(navigator, histories, tracks, t_s):
 def test_the_target_is_the_newest_history_element_and_is_remembered():
     navigator, histories = PacnavNavigator(PlannerSettings()), PathHistories(4.0, SAMPLE_S)
     for k in range(EPOCHS):
-        histories.update(track_set({1: zigzagging(k)}, k * SAMPLE_S), k * SAMPLE_S)
+        histories.update(tracks_at({1: zigzagging(k)}, k * SAMPLE_S), k * SAMPLE_S)
     now = (EPOCHS - 1) * SAMPLE_S + 0.2                  # between two samples: the track has moved on
-    moved = track_set({1: (zigzagging(EPOCHS - 1)[0] + 0.2, 5.0)}, now)
+    moved = tracks_at({1: (zigzagging(EPOCHS - 1)[0] + 0.2, 5.0)}, now)
     histories.update(moved, now)
     decision = decide(navigator, histories, moved, now)
     assert decision.target_id == 1 and navigator.target_id == 1
@@ -122,9 +123,10 @@ def test_the_target_is_the_newest_history_element_and_is_remembered():
 
 
 def test_a_followed_drone_is_kept_without_candidates_and_aimed_at_directly_before_its_first_sample():
-    navigator, histories = PacnavNavigator(PlannerSettings()), PathHistories(4.0, SAMPLE_S)
-    histories.update(track_set({1: (20.0, 0.0)}, 0.0), 0.0)
-    tracks = track_set({1: (20.0, 0.0), 2: (2.0, 1.0)}, 0.2)   # 2 appeared between samples, within R^f
+    # without the lost-follower search (tests/test_behaviours.py), nobody to follow means holding
+    navigator, histories = PacnavNavigator(PlannerSettings(lost_follower=False)), PathHistories(4.0, SAMPLE_S)
+    histories.update(tracks_at({1: (20.0, 0.0)}, 0.0), 0.0)
+    tracks = tracks_at({1: (20.0, 0.0), 2: (2.0, 1.0)}, 0.2)   # 2 appeared between samples, within R^f
     histories.update(tracks, 0.2)
     navigator.target_id = 2
     decision = decide(navigator, histories, tracks, 0.2)

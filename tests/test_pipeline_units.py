@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from pacnav_onboard.config.schema import from_mapping
-from pacnav_onboard.config.settings import OnboardConfig
+from pacnav_onboard.config.settings import OnboardConfig, PlannerSettings
 from pacnav_onboard.core.messages import DetectionFrame, OwnState, Scan
 from pacnav_onboard.core.planning.navigator import NavigationDecision
 from pacnav_onboard.core.pipeline import Pipeline
@@ -51,12 +51,14 @@ def test_the_command_change_is_bounded_from_the_second_tick():
 
 
 def test_altitude_hold_and_heading_along_the_motion_without_neighbours():
-    pipeline = Pipeline(OnboardConfig())
+    """With the search turn off (it has its own tests): the heading follows the command."""
+    no_search = OnboardConfig(planner=PlannerSettings(search_yaw_rate_rad_s=0.0))
+    pipeline = Pipeline(no_search)
     low = OwnState(0.0, [0.0, 0.0, 1.8], [0.0, 0.0, 0.0], 0.0)
     out = pipeline.step(low, [], trunk_at(-math.pi / 2, 1.5), 0.0)     # trunk to the south: pushed north
     assert out.command.velocity_enu_m_s[2] == pytest.approx(0.2)      # 1/s · 0.2 m below 2 m
     assert out.command.yaw_rad == pytest.approx(math.pi / 2)
-    still = Pipeline(OnboardConfig()).step(OwnState(0.0, [0.0, 0.0, 0.5], [0.0, 0.0, 0.0], 0.4), [], None, 0.0)
+    still = Pipeline(no_search).step(OwnState(0.0, [0.0, 0.0, 0.5], [0.0, 0.0, 0.0], 0.4), [], None, 0.0)
     assert still.command.velocity_enu_m_s[2] == pytest.approx(0.5) and still.command.yaw_rad == 0.4   # saturated
 
 

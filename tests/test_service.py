@@ -208,7 +208,7 @@ def test_stale_own_state_gives_zero_velocity():
     asyncio.run(main())
 
 
-def test_link_loss_stops_streaming_which_resumes_only_after_fresh_state():
+def test_link_loss_stops_streaming_and_the_hold_it_left_is_kept_until_start():
     async def main():
         async with Harness() as h:
             await fly(h)
@@ -223,10 +223,14 @@ def test_link_loss_stops_streaming_which_resumes_only_after_fresh_state():
             assert ap.heartbeat_times[-1] > lost_t + 2.0          # keeps announcing itself
             assert ap.vehicle_mode is Mode.HOLD                    # PX4's offboard-loss failsafe
             ap.restore_link()
-            back_t = h.clock.time()
+            await h.run(5.0)                 # a failsafe's hold and a pilot's look the same: not taken back
+            assert ap.vehicle_mode is Mode.HOLD and not [t for t, _ in ap.sent if t > lost_t]
+            assert h.telemetry[-1].health["external_control"] is True
+            h.io.publish_request(Request.START)                     # the operator takes it back
+            start_t = h.clock.time()
             await h.until(lambda: ap.vehicle_mode is Mode.OFFBOARD)
             resumed = [(t, c) for t, c in ap.sent if t > lost_t]
-            assert resumed[0][0] >= back_t and all(zero(c) for t, c in resumed)  # pre-stream first
+            assert resumed[0][0] >= start_t and all(zero(c) for t, c in resumed)  # pre-stream first
             assert ap.modes_asked()[-1] == "offboard"
             await h.run(1.0)
             assert h.moving(h.clock.time() - 0.5)

@@ -6,11 +6,12 @@ import types
 
 import numpy as np
 
-from pacnav_onboard.core.messages import Track, TrackSet
+from pacnav_onboard.core.messages import Track
 from pacnav_onboard.core.pipeline import Diagnostics
 from sim_bridge.continuity import ContinuityProbe
 from sim_bridge.scenario import scenario_from_mapping
 from sim_bridge.world import Forest
+from tests.builders import track_set
 
 # drone 0 observes; drone 1 is 5 m east in the open, drone 2 is 5 m north behind a trunk
 TRUNK = types.SimpleNamespace(forest=Forest.from_trees((50, 50), [[10.0, 12.5]], [0.5]))
@@ -23,7 +24,7 @@ LOCAL = np.tile(DRIFT, (3, 1))   # own local positions: tracks are taken relativ
 
 def diagnostics(tracks):
     """Observer-relative tracks {id: (east, north)} offsets from the observer's true position."""
-    ts = TrackSet.of(Track(i, 0.0, DRIFT + [east, north, 0.0], np.zeros(3), np.eye(3))
+    ts = track_set(Track(i, 0.0, DRIFT + [east, north, 0.0], np.zeros(3), np.eye(3))
                      for i, (east, north) in sorted(tracks.items()))
     return Diagnostics(informed=False, target_id=None, target_enu_m=None, target_switched=False,
                        candidate_scores={}, track_count=len(ts), obstacle_count=0,

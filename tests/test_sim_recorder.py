@@ -5,16 +5,17 @@ into who followed whom."""
 import numpy as np
 import pytest
 
-from pacnav_onboard.core.messages import Track, TrackSet
+from pacnav_onboard.core.messages import Track
 from pacnav_onboard.core.pipeline import Diagnostics
 from sim_bridge.recorder import PipelineRecorder
+from tests.builders import track_set
 
 DT = 0.05
 
 
 def diagnostics(track_positions, target=None, switched=False, target_enu_m=None):
     """Diagnostics with confirmed tracks {id: (x, y)} and the given target."""
-    tracks = TrackSet.of(Track(i, 0.0, np.array([x, y, 2.0]), np.zeros(3), np.eye(3))
+    tracks = track_set(Track(i, 0.0, np.array([x, y, 2.0]), np.zeros(3), np.eye(3))
                          for i, (x, y) in sorted(track_positions.items()))
     return Diagnostics(informed=False, target_id=target, target_enu_m=target_enu_m, target_switched=switched,
                        candidate_scores={}, track_count=len(tracks), obstacle_count=0,

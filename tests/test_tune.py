@@ -61,7 +61,9 @@ def test_every_search_range_is_inside_its_bounds_and_holds_the_default():
     config = OnboardConfig()
     sections = [f.name for f in dataclasses.fields(config) if dataclasses.is_dataclass(getattr(config, f.name))]
     space = search_space(sections)
-    assert len(space) == 22
+    declared = {f"{name}.{f.name}" for name in sections for f in dataclasses.fields(getattr(config, name))
+                if f.metadata.get("search") is not None}
+    assert {k.key for k in space} == declared and len(space) == len(declared)
     for k in space:
         section_name, name = k.key.split(".")
         meta = {f.name: f.metadata for f in dataclasses.fields(getattr(config, section_name))}[name]
