@@ -22,6 +22,7 @@ from tests.test_tracking_kalman import random_spd, reference_predict, reference_
 from tests.test_tracking_linalg import reference_cholesky, reference_sandwich
 from tests.test_tracking_maintenance import reference_record_hits, reference_stale_duplicates, reference_survivors
 from tests.test_tracking_measurement import reference_to_local_enu
+from tests.builders import random_histories as history_samples
 
 
 def points(rng, n, spread=4.0, nan_share=0.1):
@@ -114,16 +115,6 @@ def score_args_of(rng, n):
 def best_args(rng):
     n = int(rng.integers(0, 10))
     return np.round(rng.uniform(-1, 1, n), 1), rng.random(n) < 0.6   # rounding makes ties likely
-
-
-def history_samples(rng):
-    """(n, 9, 2) histories, newest slot first: random walks, some hovering, with gaps and empty rows."""
-    n = int(rng.integers(0, 8))
-    steps = rng.normal(0, 0.4, (n, 9, 2)) * (rng.random((n, 1, 1)) < 0.8)
-    samples = np.cumsum(steps, axis=1)
-    samples[rng.random((n, 9)) < 0.2] = np.nan
-    samples[rng.random(n) < 0.1] = np.nan
-    return samples
 
 
 def steps_of(rng):

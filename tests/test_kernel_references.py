@@ -10,6 +10,7 @@ import pytest
 from pacnav_onboard.core import scan_obstacles
 from pacnav_onboard.core.messages import Scan
 from pacnav_onboard.core.planning import avoidance, command, navigation, path_metrics, target_selection
+from tests.builders import random_histories as histories
 
 CASES = 200
 
@@ -23,16 +24,6 @@ def points(rng, n, spread=4.0, nan_share=0.1):
     p = rng.normal(0.0, spread, (n, 2))
     p[rng.random(n) < nan_share] = np.nan
     return p
-
-
-def histories(rng):
-    """(n, 9, 2) random walks newest slot first, some hovering, with missing slots and empty rows."""
-    n = int(rng.integers(0, 8))
-    steps = rng.normal(0, 0.4, (n, 9, 2)) * (rng.random((n, 1, 1)) < 0.8)
-    samples = np.cumsum(steps, axis=1)
-    samples[rng.random((n, 9)) < 0.2] = np.nan
-    samples[rng.random(n) < 0.1] = np.nan
-    return samples
 
 
 def close(a, b):
