@@ -63,14 +63,19 @@ class Drive:
         return self.state.phase
 
 
-def fly_to_navigating(drive: Drive) -> None:
-    """Arm, take off, pre-stream and enter offboard, answering each action like an autopilot would."""
+def arm(drive: Drive) -> None:
+    """From the first tick to taking off: the start arms, the autopilot accepts, take-off is asked for."""
     assert drive.tick().health.phase is Phase.READY
     out = drive.tick()
     assert out.actions == (Action.ARM,) and drive.phase is Phase.ARMING
     drive.vehicle.update(armed=True)
     out = drive.tick(outcomes=(Outcome(Action.ARM, True),))
     assert out.actions == (Action.TAKEOFF,) and drive.phase is Phase.TAKING_OFF
+
+
+def fly_to_navigating(drive: Drive) -> None:
+    """Arm, take off, pre-stream and enter offboard, answering each action like an autopilot would."""
+    arm(drive)
     drive.vehicle.update(in_air=True, altitude_m=1.9, mode="hold", holding=True)
     out = drive.tick(outcomes=(Outcome(Action.TAKEOFF, True),))
     assert drive.phase is Phase.PRESTREAM
@@ -177,10 +182,7 @@ def test_external_mode_change_stops_commanding_until_start():
 
 def test_external_change_during_take_off_is_respected():
     d = Drive(CONFIG)
-    d.tick()
-    d.tick()
-    d.vehicle.update(armed=True)
-    d.tick(outcomes=(Outcome(Action.ARM, True),))
+    arm(d)
     assert d.phase is Phase.TAKING_OFF
     d.tick(external_mode_change=True, mode="land")
     assert d.phase is Phase.READY
@@ -247,10 +249,7 @@ def test_refused_offboard_is_retried_and_the_stream_continues():
 
 def test_take_off_that_never_reaches_the_height_streams_from_where_it_is():
     d = Drive(configured(takeoff_timeout_s=2.0))
-    d.tick()
-    d.tick()
-    d.vehicle.update(armed=True)
-    d.tick(outcomes=(Outcome(Action.ARM, True),))
+    arm(d)
     d.vehicle.update(in_air=True, altitude_m=1.0)
     d.run(2.1)
     assert d.phase is Phase.PRESTREAM
@@ -348,10 +347,7 @@ def test_fault_while_flying_uncommanded_or_commanding_on_the_ground_starts_no_ac
 
 def test_prestream_lasts_its_full_time_after_a_slow_take_off():
     d = Drive(CONFIG)
-    d.tick()
-    d.tick()
-    d.vehicle.update(armed=True)
-    d.tick(outcomes=(Outcome(Action.ARM, True),))
+    arm(d)
     d.vehicle.update(in_air=True, altitude_m=1.0)
     d.run(2.0)                                           # climbing slowly
     d.vehicle.update(altitude_m=2.0)
