@@ -11,7 +11,14 @@ over minutes (the same episode's CPU time varies as much as its wall time), so t
 median over episodes of each episode's fastest repeat, the code's speed, beside the median of every
 run, what a user got on the machine as it was.
 
+Memory per episode (`--memory-counts`, default 100 and 300 drones): each size flies one episode cut at
+`--memory-sim-s` in a fresh process, after the same short episode that loads the kernels; the table gives
+the process's peak resident memory and how far the episode raised it above the peak before it (the
+episode's own arrays: trackers, histories, the trajectory and the recorder's offsets, which take 32 bytes
+per drone and tick of the timeout).
+
     .venv/bin/python benchmarks/bench_sim.py [--episodes K] [--repeats R] [--counts 10 30 100] [--max-sim-s S]
+                                             [--memory-counts 100 300] [--memory-sim-s S]
 """
 
 from __future__ import annotations
@@ -23,7 +30,10 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
+import multiprocessing  # noqa: E402
+import resource  # noqa: E402
 import time  # noqa: E402
+from concurrent.futures import ProcessPoolExecutor  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -56,6 +66,32 @@ def episode(scenario, seed: int) -> tuple[float, float, float, bool]:
     return result.sim_time_s, wall, TimedPipeline.spent_s / wall, result.outcome.success
 
 
+def cut(scenario, count: int, timeout_s: float):
+    """`scenario` with `count` drones and at most `timeout_s` of simulated time."""
+    return dataclasses.replace(scenario, swarm=dataclasses.replace(scenario.swarm, count=count),
+                               run=dataclasses.replace(scenario.run, timeout_s=min(scenario.run.timeout_s, timeout_s)))
+
+
+def warm_up(base, seed: int) -> float:
+    """Fly the short episode that loads the compiled kernels; returns its wall seconds."""
+    started = time.perf_counter()
+    runner.run_episode(cut(base, base.swarm.count, 3.0), seed)
+    return time.perf_counter() - started
+
+
+def episode_memory(count: int, sim_s: float, seed: int) -> tuple[float, float, float, float]:
+    """(simulated s, wall s, peak resident MiB of the process, MiB the episode added to that peak) of one
+    `count`-drone episode cut at `sim_s`, in the calling (fresh) process after the warm-up episode."""
+    base = load_scenario(FOREST)
+    warm_up(base, seed)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss    # KiB on Linux
+    started = time.perf_counter()
+    result = runner.run_episode(cut(base, count, sim_s), seed)
+    wall = time.perf_counter() - started
+    after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return result.sim_time_s, wall, after / 1024, (after - before) / 1024
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=5, help="episodes per swarm size (default 5)")
@@ -64,14 +100,16 @@ def main() -> None:
     parser.add_argument("--max-sim-s", type=float, default=20.0,
                         help="simulated time after which episodes of more than 10 drones are cut (default 20)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--memory-counts", type=int, nargs="*", default=[100, 300],
+                        help="swarm sizes whose memory per episode is measured, each in a fresh process")
+    parser.add_argument("--memory-sim-s", type=float, default=5.0,
+                        help="simulated time after which the memory episodes are cut (default 5)")
     args = parser.parse_args()
     runner.Pipeline = TimedPipeline
     base = load_scenario(FOREST)
     # The compiled kernels load from their on-disk cache (or compile, on a machine's very first run) on
     # first use in a process: a one-off cost, reported apart from the episodes.
-    started = time.perf_counter()
-    runner.run_episode(dataclasses.replace(base, run=dataclasses.replace(base.run, timeout_s=3.0)), args.seed)
-    print(f"kernels ready after {time.perf_counter() - started:.1f} s (a 3 s episode, once per process)")
+    print(f"kernels ready after {warm_up(base, args.seed):.1f} s (a 3 s episode, once per process)")
 
     print(f"forest scenario, {args.episodes} episodes per size (seeds {args.seed}..{args.seed + args.episodes - 1}), "
           f"each flown {args.repeats} times")
@@ -79,9 +117,7 @@ def main() -> None:
           "(median) | min–max | median of every run | in pipelines |")
     print("|---:|---:|---:|---:|---:|---:|---:|")
     for count in args.counts:
-        timeout = base.run.timeout_s if count <= 10 else min(base.run.timeout_s, args.max_sim_s)
-        scenario = dataclasses.replace(base, swarm=dataclasses.replace(base.swarm, count=count),
-                                       run=dataclasses.replace(base.run, timeout_s=timeout))
+        scenario = cut(base, count, base.run.timeout_s if count <= 10 else args.max_sim_s)
         # runs[k, r] = (sim s, wall s, share in pipelines) of repeat r of episode k
         runs = np.array([[episode(scenario, args.seed + k)[:3] for _ in range(args.repeats)]
                          for k in range(args.episodes)])
@@ -91,6 +127,15 @@ def main() -> None:
         every = runs[:, :, 0] / runs[:, :, 1]
         print(f"| {count} | {np.median(sim):.1f} | {np.median(wall):.2f} | **{np.median(factor):.1f}×** | "
               f"{factor.min():.1f}–{factor.max():.1f} | {np.median(every):.1f}× | {np.median(share):.0%} |", flush=True)
+
+    if args.memory_counts:
+        print(f"\nmemory per episode: seed {args.seed}, cut at {args.memory_sim_s:g} s, each in a fresh process")
+        print("| drones | sim s | wall s | real-time factor | peak resident MiB | added by the episode, MiB |")
+        print("|---:|---:|---:|---:|---:|---:|")
+    for count in args.memory_counts:
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as fresh:
+            sim, wall, peak, added = fresh.submit(episode_memory, count, args.memory_sim_s, args.seed).result()
+        print(f"| {count} | {sim:.1f} | {wall:.2f} | {sim / wall:.1f}× | {peak:.0f} | {added:.0f} |", flush=True)
 
 
 if __name__ == "__main__":
