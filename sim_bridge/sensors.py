@@ -22,6 +22,7 @@ from .scenario import DetectionSpec, LidarSpec
 from .world import Forest
 
 FALSE_ALARM_HEIGHT_STD_M = 0.3  # false detections scatter around the observer's height
+REACH_MARGIN_M = 1e-6           # widens a line of sight's reach past floating-point rounding
 
 
 def visible_pairs(forest: Forest, positions_world_m: np.ndarray, yaws_rad: np.ndarray,
@@ -42,29 +43,49 @@ def visible_pairs(forest: Forest, positions_world_m: np.ndarray, yaws_rad: np.nd
 @kernel
 def _mutual_visibility(positions, centers, radii, range_m, occlusion):
     """(n, n) symmetric mask of the drone pairs within `range_m` (3-D) whose horizontal line of sight
-    no trunk crosses (when `occlusion`). All pairs against all trunks: a few thousand tests a frame for
-    tens of drones in tens of trunks' reach, cheaper compiled than any spatial index's queries."""
+    no trunk crosses (when `occlusion`). A trunk can cross a line of sight from observer i only if its
+    centre lies within `range_m` + its radius of i (the sight line is at most `range_m` long), so each
+    observer first keeps the trunks within that reach (`_trunks_within`) and tests its pairs against
+    those alone: the answer of testing every trunk at a fraction of the cost, since a sight line's reach
+    holds a few dozen of a forest's hundreds of trunks."""
     n = positions.shape[0]
     visible = np.zeros((n, n), dtype=np.bool_)
+    reach_m = range_m + (radii.max() if radii.shape[0] else 0.0) + REACH_MARGIN_M
+    near = np.empty(centers.shape[0], dtype=np.int64)
     for i in range(n):
+        count = _trunks_within(near, positions[i, 0], positions[i, 1], reach_m, centers) if occlusion else 0
         for j in range(i + 1, n):
             d_x = positions[j, 0] - positions[i, 0]
             d_y = positions[j, 1] - positions[i, 1]
             d_z = positions[j, 2] - positions[i, 2]
             if d_x * d_x + d_y * d_y + d_z * d_z > range_m * range_m:
                 continue
-            if occlusion and _segment_blocked(positions[i, 0], positions[i, 1], d_x, d_y, centers, radii):
+            if occlusion and _segment_blocked(positions[i, 0], positions[i, 1], d_x, d_y, centers, radii,
+                                              near[:count]):
                 continue
             visible[i, j] = visible[j, i] = True
     return visible
 
 
 @kernel
-def _segment_blocked(a_x, a_y, ab_x, ab_y, centers, radii):
-    """Whether a trunk crosses the segment from (a_x, a_y) along (ab_x, ab_y): the closest point of the
-    segment to a centre lies inside that trunk."""
-    length2 = max(ab_x * ab_x + ab_y * ab_y, 1e-12)
+def _trunks_within(near, a_x, a_y, reach_m, centers):
+    """Write into `near` the indices, ascending, of the trunks whose centre is within `reach_m` of
+    (a_x, a_y); returns how many."""
+    count = 0
     for k in range(centers.shape[0]):
+        ac_x, ac_y = centers[k, 0] - a_x, centers[k, 1] - a_y
+        if ac_x * ac_x + ac_y * ac_y <= reach_m * reach_m:
+            near[count] = k
+            count += 1
+    return count
+
+
+@kernel
+def _segment_blocked(a_x, a_y, ab_x, ab_y, centers, radii, trunks):
+    """Whether one of the trunks of index `trunks` crosses the segment from (a_x, a_y) along (ab_x, ab_y):
+    the closest point of the segment to its centre lies inside that trunk."""
+    length2 = max(ab_x * ab_x + ab_y * ab_y, 1e-12)
+    for k in trunks:
         ac_x, ac_y = centers[k, 0] - a_x, centers[k, 1] - a_y
         u = min(max((ac_x * ab_x + ac_y * ab_y) / length2, 0.0), 1.0)
         gap_x, gap_y = ac_x - u * ab_x, ac_y - u * ab_y
@@ -100,8 +121,9 @@ def detect(forest: Forest, positions_world_m: np.ndarray, yaws_rad: np.ndarray, 
                                     distance * np.cos(bearing), distance * np.sin(bearing), height, wrong_id, shuffle)
     if not spec.ids:
         ids[:] = -1
-    covariance = np.broadcast_to(np.eye(3) * spec.position_noise_m**2, (int(np.diff(bounds).max(initial=0)), 3, 3))
-    return [DetectionFrame(t_s, body[lo:hi], covariance[:hi - lo], ids[lo:hi])
+    # Every frame's rows are views of these fresh arrays, handed over without a copy each.
+    covariance = np.tile(np.eye(3) * spec.position_noise_m**2, (int(np.diff(bounds).max(initial=0)), 1, 1))
+    return [DetectionFrame._of_fresh_arrays(t_s, body[lo:hi], covariance[:hi - lo], ids[lo:hi])
             for lo, hi in zip(bounds[:-1].tolist(), bounds[1:].tolist())]
 
 
@@ -208,8 +230,8 @@ def scan(forest: Forest, positions_world_m: np.ndarray, yaws_rad: np.ndarray, bo
     returns = np.isfinite(ranges)
     ranges[returns] = np.maximum(ranges[returns] + rng.normal(0.0, spec.noise_m, int(returns.sum())), 0.0)
     ranges[ranges > spec.range_m] = np.inf
-    angles = beam_angles_rad(spec.beams)
-    return [Scan(t_s, angles, ranges[i], spec.range_m) for i in range(len(positions))]
+    angles = beam_angles_rad(spec.beams)   # one array for every drone's scan, handed over with its row
+    return [Scan._of_fresh_arrays(t_s, angles, row, spec.range_m) for row in ranges]
 
 
 class SensorClock:

@@ -190,3 +190,52 @@ def test_detection_order_within_a_frame_gives_no_identity_away():
     positions = at((0, 0), (5, 0), (0, 5), (-5, 0))
     firsts = {int(seen_by_first(NO_TREES, positions, rng=rng).identities[0]) for _ in range(50)}
     assert firsts == {1, 2, 3}
+
+
+def every_trunk_visibility(positions, centers, radii, range_m):
+    """The line-of-sight mask by testing every pair against every trunk (what the sensor computed before
+    it kept only the trunks within a sight line's reach of the observer)."""
+    n = len(positions)
+    visible = np.zeros((n, n), dtype=bool)
+    for i in range(n):
+        for j in range(i + 1, n):
+            ab = positions[j, :2] - positions[i, :2]
+            if np.sum((positions[j] - positions[i]) ** 2) > range_m**2:
+                continue
+            ac = centers - positions[i, :2]
+            u = np.clip(ac @ ab / max(ab @ ab, 1e-12), 0.0, 1.0)
+            gap = ac - u[:, None] * ab
+            visible[i, j] = visible[j, i] = not np.any(np.sum(gap * gap, axis=1) < radii**2)
+    return visible
+
+
+def test_line_of_sight_tests_only_trunks_within_reach_and_matches_every_trunk():
+    rng = np.random.default_rng(12)
+    blocked = 0
+    for _ in range(20):
+        centers, radii = rng.uniform(0, 60, (300, 2)), rng.uniform(0.15, 0.6, 300)
+        positions = np.column_stack([rng.uniform(0, 60, (25, 2)), rng.uniform(1.5, 2.5, 25)])
+        for range_m in (8.0, 15.0):
+            expected = every_trunk_visibility(positions, centers, radii, range_m)
+            in_range = every_trunk_visibility(positions, centers[:0], radii[:0], range_m)
+            blocked += int(np.sum(in_range & ~expected))
+            assert np.array_equal(sensors._mutual_visibility(positions, centers, radii, range_m, True), expected)
+            assert np.array_equal(sensors._mutual_visibility.py_func(positions, centers, radii, range_m, True),
+                                  expected)
+    assert blocked > 100   # the forests do block many sight lines
+
+
+def test_sensor_values_are_handed_over_read_only_and_as_checked_values_hold_them():
+    forest = Forest.from_trees((50, 50), [[5.0, 0.0]], [0.5])
+    positions = at((0, 0), (3, 3), (-4, 1))
+    frames = sensors.detect(forest, positions, np.zeros(3), DetectionSpec(), 0.0, np.random.default_rng(3))
+    scans = sensors.scan(forest, positions, np.zeros(3), 0.25, LIDAR, 0.0, np.random.default_rng(3))
+    for frame in frames:
+        checked = type(frame)(frame.t_s, frame.positions_flu_m, frame.covariances_m2, frame.identities)
+        for name in ("positions_flu_m", "covariances_m2", "identities"):
+            array, reference = getattr(frame, name), getattr(checked, name)
+            assert not array.flags.writeable and array.flags.c_contiguous and array.dtype == reference.dtype
+            assert array.shape == reference.shape and np.array_equal(array, reference)
+    for scan in scans:
+        assert not scan.angles_rad.flags.writeable and not scan.ranges_m.flags.writeable
+        assert scan.ranges_m.shape == scan.angles_rad.shape == (360,) and scan.ranges_m.flags.c_contiguous

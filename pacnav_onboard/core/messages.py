@@ -34,6 +34,19 @@ def _set(obj, name: str, value) -> None:
     object.__setattr__(obj, name, value)
 
 
+def _of_fresh_arrays(cls, **fields):
+    """A `cls` value from fields whose arrays its caller has just allocated, C-ordered, with the shapes and
+    dtypes `cls` checks, and hands over (the tracker's kernels, the simulator's sensors): they are frozen
+    in place instead of checked and copied again, which at every drone's every tick costs more than the
+    work they carry."""
+    value = object.__new__(cls)
+    for name, field_value in fields.items():
+        if isinstance(field_value, np.ndarray):
+            field_value.setflags(write=False)
+        _set(value, name, field_value)
+    return value
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class DetectionFrame:
     """One frame of relative detections of other drones (UVDAR-like), all captured at `t_s`.
@@ -65,6 +78,13 @@ class DetectionFrame:
         ids = np.full(n, -1) if identities is None else identities
         return cls(t_s, positions, covariances, ids)
 
+    @classmethod
+    def _of_fresh_arrays(cls, t_s: float, positions_flu_m: np.ndarray, covariances_m2: np.ndarray,
+                         identities: np.ndarray) -> DetectionFrame:
+        """A frame from arrays handed over as `_of_fresh_arrays` (the module's) takes them."""
+        return _of_fresh_arrays(cls, t_s=float(t_s), positions_flu_m=positions_flu_m, covariances_m2=covariances_m2,
+                                identities=identities)
+
     def __len__(self) -> int:
         return self.positions_flu_m.shape[0]
 
@@ -87,6 +107,13 @@ class Scan:
         _set(self, "range_max_m", float(self.range_max_m))
         if not math.isfinite(self.range_max_m) or self.range_max_m <= 0:
             raise ValueError(f"range_max_m: must be finite and > 0, got {self.range_max_m}")
+
+    @classmethod
+    def _of_fresh_arrays(cls, t_s: float, angles_rad: np.ndarray, ranges_m: np.ndarray, range_max_m: float) -> Scan:
+        """A scan from arrays handed over as `_of_fresh_arrays` (the module's) takes them, with a
+        `range_max_m` its caller has checked."""
+        return _of_fresh_arrays(cls, t_s=float(t_s), angles_rad=angles_rad, ranges_m=ranges_m,
+                                range_max_m=float(range_max_m))
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -167,16 +194,10 @@ class TrackSet:
     def _of_fresh_arrays(cls, track_ids: tuple[int, ...], t_s: np.ndarray, position_enu_m: np.ndarray,
                          velocity_enu_m_s: np.ndarray, position_covariance_m2: np.ndarray, identities: np.ndarray,
                          last_update_s: np.ndarray) -> TrackSet:
-        """A set from arrays its caller has just allocated with the right shapes and dtypes and hands
-        over (the tracker's kernels): they are frozen in place instead of checked and copied again."""
-        value = object.__new__(cls)
-        _set(value, "track_ids", track_ids)
-        for name, column in (("t_s", t_s), ("position_enu_m", position_enu_m), ("velocity_enu_m_s", velocity_enu_m_s),
-                             ("position_covariance_m2", position_covariance_m2), ("identities", identities),
-                             ("last_update_s", last_update_s)):
-            column.setflags(write=False)
-            _set(value, name, column)
-        return value
+        """A set from arrays handed over as `_of_fresh_arrays` (the module's) takes them."""
+        return _of_fresh_arrays(cls, track_ids=track_ids, t_s=t_s, position_enu_m=position_enu_m,
+                                velocity_enu_m_s=velocity_enu_m_s, position_covariance_m2=position_covariance_m2,
+                                identities=identities, last_update_s=last_update_s)
 
     def __len__(self) -> int:
         return len(self.track_ids)
