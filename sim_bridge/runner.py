@@ -154,10 +154,11 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
             scans = sensed.scans
         commands, yaw_commands = [], []   # the pipelines' commands, made one (N, 3) array by step_fleet
         diagnostics: list[Diagnostics] = []
+        # rows of this tick's fresh arrays (the dynamics make new ones each tick), handed over uncopied
         states = zip(fleet.local_positions_enu_m(), fleet.velocities_world_m_s, yaws.tolist())
         for i, (pipeline, (local, velocity, yaw), own_frames, scan) in enumerate(
                 zip(pipelines, states, frames, scans)):
-            out = pipeline.step(OwnState(t, local, velocity, yaw), own_frames, scan, t)
+            out = pipeline.step(OwnState._of_fresh_arrays(t, local, velocity, yaw), own_frames, scan, t)
             commands.append(out.command.velocity_enu_m_s)
             yaw_commands.append(out.command.yaw_rad)
             recorder.record(k, i, out.diagnostics, local)

@@ -131,6 +131,13 @@ class OwnState:
         _set(self, "velocity_enu_m_s", frozen_array(self.velocity_enu_m_s, (3,), "velocity_enu_m_s"))
         _set(self, "yaw_rad", float(self.yaw_rad))
 
+    @classmethod
+    def _of_fresh_arrays(cls, t_s: float, position_enu_m: np.ndarray, velocity_enu_m_s: np.ndarray,
+                         yaw_rad: float) -> OwnState:
+        """A state from arrays handed over as `_of_fresh_arrays` (the module's) takes them."""
+        return _of_fresh_arrays(cls, t_s=float(t_s), position_enu_m=position_enu_m, velocity_enu_m_s=velocity_enu_m_s,
+                                yaw_rad=float(yaw_rad))
+
 
 @dataclass(frozen=True, slots=True, eq=False)
 class VelocityCommand:
