@@ -41,9 +41,9 @@ def _of_fresh_arrays(cls, **fields):
     work they carry."""
     value = object.__new__(cls)
     for name, field_value in fields.items():
-        if isinstance(field_value, np.ndarray):
-            field_value.setflags(write=False)
-        _set(value, name, field_value)
+        if type(field_value) is np.ndarray:
+            field_value.flags.writeable = False
+        object.__setattr__(value, name, field_value)
     return value
 
 

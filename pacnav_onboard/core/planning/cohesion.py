@@ -26,8 +26,8 @@ def cohesion_pull(position_enu_m: np.ndarray, neighbours_enu_m: np.ndarray, weig
     swarm down."""
     if len(neighbours_enu_m) == 0 or weight == 0.0:
         return np.zeros(2)
-    # p̄ as np.mean computes it (sum, then divide), without its wrapper's cost at every tick
-    offset = neighbours_enu_m.sum(axis=0) / len(neighbours_enu_m) - position_enu_m
+    # p̄ as np.mean computes it (the ufunc's sum, then divide), without its wrappers' cost at every tick
+    offset = np.add.reduce(neighbours_enu_m) / len(neighbours_enu_m) - position_enu_m
     distance = float(np.hypot(offset[0], offset[1]))
     fade = min(max((distance - proximity_radius_m) / ramp_m, 0.0), 1.0)
     if fade == 0.0:

@@ -35,7 +35,7 @@ class LostFollower:
         """Remember this tick's target (when there is one) and the centroid of the neighbours in view;
         a target ends any search."""
         if len(neighbours_enu_m):
-            self.last_centroid_enu_m = neighbours_enu_m.sum(axis=0) / len(neighbours_enu_m)   # = np.mean, cheaper
+            self.last_centroid_enu_m = np.add.reduce(neighbours_enu_m) / len(neighbours_enu_m)   # = np.mean, cheaper
         if target_enu_m is not None:
             self.last_target_enu_m = np.array(target_enu_m, float)
             self.last_target_velocity_enu_m_s = np.array(target_velocity_enu_m_s, float)

@@ -40,7 +40,7 @@ class Regroup:
         radius = s.regroup_distance_m if self.waiting_since_s is None else s.regroup_rejoin_m
         kept = int(np.count_nonzero(distances_m <= radius))
         if len(neighbours_enu_m):
-            self.last_centroid_enu_m = neighbours_enu_m.sum(axis=0) / len(neighbours_enu_m)   # = np.mean, cheaper
+            self.last_centroid_enu_m = np.add.reduce(neighbours_enu_m) / len(neighbours_enu_m)   # = np.mean, cheaper
         if kept >= s.regroup_min_neighbours or self.last_centroid_enu_m is None:   # none ever seen: none to wait for
             self.waiting_since_s = None
             return None
