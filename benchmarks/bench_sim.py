@@ -9,7 +9,8 @@ inside the drones' pipelines, the rest being the simulator (sensors, dynamics, b
 Each episode (a seed) is flown `--repeats` times. A shared virtual machine's speed drifts by up to 2×
 over minutes (the same episode's CPU time varies as much as its wall time), so the table gives the
 median over episodes of each episode's fastest repeat, the code's speed, beside the median of every
-run, what a user got on the machine as it was.
+run, what a user got on the machine as it was, and the median over every run of the simulated time per
+second of CPU time, which a machine shared with other work inflates less than the wall time.
 
 Memory per episode (`--memory-counts`, default 100 and 300 drones): each size flies one episode cut at
 `--memory-sim-s` in a fresh process, after the same short episode that loads the kernels; the table gives
@@ -57,13 +58,13 @@ class TimedPipeline(runner.Pipeline):
             TimedPipeline.spent_s += time.perf_counter() - started
 
 
-def episode(scenario, seed: int) -> tuple[float, float, float, bool]:
-    """(simulated s, wall s, share of wall in pipelines, success) of one episode."""
+def episode(scenario, seed: int) -> tuple[float, float, float, float, bool]:
+    """(simulated s, wall s, share of wall in pipelines, CPU s of the process, success) of one episode."""
     TimedPipeline.spent_s = 0.0
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     result = runner.run_episode(scenario, seed)
-    wall = time.perf_counter() - started
-    return result.sim_time_s, wall, TimedPipeline.spent_s / wall, result.outcome.success
+    wall, cpu = time.perf_counter() - started, time.process_time() - cpu_started
+    return result.sim_time_s, wall, TimedPipeline.spent_s / wall, cpu, result.outcome.success
 
 
 def cut(scenario, count: int, timeout_s: float):
@@ -114,19 +115,20 @@ def main() -> None:
     print(f"forest scenario, {args.episodes} episodes per size (seeds {args.seed}..{args.seed + args.episodes - 1}), "
           f"each flown {args.repeats} times")
     print("| drones | sim s / episode | wall s / episode (fastest repeat) | real-time factor, fastest repeat "
-          "(median) | min–max | median of every run | in pipelines |")
-    print("|---:|---:|---:|---:|---:|---:|---:|")
+          "(median) | min–max | median of every run | on CPU time, every run | in pipelines |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
     for count in args.counts:
         scenario = cut(base, count, base.run.timeout_s if count <= 10 else args.max_sim_s)
-        # runs[k, r] = (sim s, wall s, share in pipelines) of repeat r of episode k
-        runs = np.array([[episode(scenario, args.seed + k)[:3] for _ in range(args.repeats)]
+        # runs[k, r] = (sim s, wall s, share in pipelines, CPU s) of repeat r of episode k
+        runs = np.array([[episode(scenario, args.seed + k)[:4] for _ in range(args.repeats)]
                          for k in range(args.episodes)])
         fastest = runs[np.arange(args.episodes), np.argmin(runs[:, :, 1], axis=1)]
-        sim, wall, share = fastest.T
+        sim, wall, share, _ = fastest.T
         factor = sim / wall
         every = runs[:, :, 0] / runs[:, :, 1]
         print(f"| {count} | {np.median(sim):.1f} | {np.median(wall):.2f} | **{np.median(factor):.1f}×** | "
-              f"{factor.min():.1f}–{factor.max():.1f} | {np.median(every):.1f}× | {np.median(share):.0%} |", flush=True)
+              f"{factor.min():.1f}–{factor.max():.1f} | {np.median(every):.1f}× | "
+              f"{np.median(runs[:, :, 0] / runs[:, :, 3]):.1f}× | {np.median(share):.0%} |", flush=True)
 
     if args.memory_counts:
         print(f"\nmemory per episode: seed {args.seed}, cut at {args.memory_sim_s:g} s, each in a fresh process")
