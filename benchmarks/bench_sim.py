@@ -14,9 +14,9 @@ second of CPU time, which a machine shared with other work inflates less than th
 
 Memory per episode (`--memory-counts`, default 100 and 300 drones): each size flies one episode cut at
 `--memory-sim-s` in a fresh process, after the same short episode that loads the kernels; the table gives
-the process's peak resident memory and how far the episode raised it above the peak before it (the
-episode's own arrays: trackers, histories, the trajectory and the recorder's offsets, which take 32 bytes
-per drone and tick of the timeout).
+the process's peak resident memory and that peak less the resident memory just before the episode: at
+most what the episode itself took (trackers, histories, the trajectory and the recorder's offsets, 32 bytes
+per drone and tick of the timeout), exactly that when the episode set the peak.
 
     .venv/bin/python benchmarks/bench_sim.py [--episodes K] [--repeats R] [--counts 10 30 100] [--max-sim-s S]
                                              [--memory-counts 100 300] [--memory-sim-s S]
@@ -80,16 +80,23 @@ def warm_up(base, seed: int) -> float:
     return time.perf_counter() - started
 
 
+def resident_kib() -> int:
+    """The process's resident memory now, KiB (Linux)."""
+    with open("/proc/self/statm") as statm:
+        return int(statm.read().split()[1]) * resource.getpagesize() // 1024
+
+
 def episode_memory(count: int, sim_s: float, seed: int) -> tuple[float, float, float, float]:
-    """(simulated s, wall s, peak resident MiB of the process, MiB the episode added to that peak) of one
-    `count`-drone episode cut at `sim_s`, in the calling (fresh) process after the warm-up episode."""
+    """(simulated s, wall s, peak resident MiB of the process, that peak less the resident MiB before the
+    episode) of one `count`-drone episode cut at `sim_s`, in the calling (fresh) process after the warm-up
+    episode."""
     base = load_scenario(FOREST)
     warm_up(base, seed)
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss    # KiB on Linux
+    before = resident_kib()
     started = time.perf_counter()
     result = runner.run_episode(cut(base, count, sim_s), seed)
     wall = time.perf_counter() - started
-    after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss    # KiB on Linux
     return result.sim_time_s, wall, after / 1024, (after - before) / 1024
 
 
@@ -97,7 +104,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=5, help="episodes per swarm size (default 5)")
     parser.add_argument("--repeats", type=int, default=3, help="runs of each episode (default 3)")
-    parser.add_argument("--counts", type=int, nargs="+", default=[10, 30, 100], help="swarm sizes")
+    parser.add_argument("--counts", type=int, nargs="*", default=[10, 30, 100],
+                        help="swarm sizes timed (none: only the memory table)")
     parser.add_argument("--max-sim-s", type=float, default=20.0,
                         help="simulated time after which episodes of more than 10 drones are cut (default 20)")
     parser.add_argument("--seed", type=int, default=0)
@@ -112,11 +120,12 @@ def main() -> None:
     # first use in a process: a one-off cost, reported apart from the episodes.
     print(f"kernels ready after {warm_up(base, args.seed):.1f} s (a 3 s episode, once per process)")
 
-    print(f"forest scenario, {args.episodes} episodes per size (seeds {args.seed}..{args.seed + args.episodes - 1}), "
-          f"each flown {args.repeats} times")
-    print("| drones | sim s / episode | wall s / episode (fastest repeat) | real-time factor, fastest repeat "
-          "(median) | min–max | median of every run | on CPU time, every run | in pipelines |")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
+    if args.counts:
+        print(f"forest scenario, {args.episodes} episodes per size (seeds {args.seed}.."
+              f"{args.seed + args.episodes - 1}), each flown {args.repeats} times")
+        print("| drones | sim s / episode | wall s / episode (fastest repeat) | real-time factor, fastest repeat "
+              "(median) | min–max | median of every run | on CPU time, every run | in pipelines |")
+        print("|---:|---:|---:|---:|---:|---:|---:|---:|")
     for count in args.counts:
         scenario = cut(base, count, base.run.timeout_s if count <= 10 else args.max_sim_s)
         # runs[k, r] = (sim s, wall s, share in pipelines, CPU s) of repeat r of episode k
@@ -132,7 +141,7 @@ def main() -> None:
 
     if args.memory_counts:
         print(f"\nmemory per episode: seed {args.seed}, cut at {args.memory_sim_s:g} s, each in a fresh process")
-        print("| drones | sim s | wall s | real-time factor | peak resident MiB | added by the episode, MiB |")
+        print("| drones | sim s | wall s | real-time factor | peak resident MiB | peak less resident before, MiB |")
         print("|---:|---:|---:|---:|---:|---:|")
     for count in args.memory_counts:
         with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as fresh:
