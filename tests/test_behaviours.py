@@ -290,7 +290,7 @@ def test_faithful_ignores_every_improvement_switch():
     """faithful = true gives the paper's commands whatever the improvement keys say: the same flight
     (a leader seen, then lost; an informed drone left alone) with all of them on and all of them off."""
     on = {"faithful": True, "cohesion_informed_weight": 0.5}
-    off = {"faithful": True, "cohesion": False, "lost_follower": False, "informed_regroup": False,
+    off = {"faithful": True, "cohesion": False, "detour": False, "lost_follower": False, "informed_regroup": False,
            "search_yaw_rate_rad_s": 0.0, "cohesion_informed_weight": 0.0, "gate_criterion_ii_on_tracked": False,
            "loop_aware_persistence": False, "switching_margin": 0.0}
     leader = lambda t: [[6.0 + 0.8 * t, 1.0, 2.0], [-10.0, 10.0, 2.0]] if t < 4.0 else np.zeros((0, 3))

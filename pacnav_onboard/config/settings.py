@@ -98,6 +98,13 @@ class PlannerSettings:
     regroup_return_speed_m_s: float = param(
         0.5, "speed back towards where the neighbours were last seen while regrouping (0 = stop and wait), m/s",
         ge=0, search=(0.0, 1.0))
+    detour: bool = param(
+        True, "improvement: turn n to the nearest direction the scan shows clear for detour_lookahead_m")
+    detour_lookahead_m: float = param(
+        3.0, "length of the segment along n that must be clear of scan obstacles, m",
+        gt=0, search=(1.0, 6.0))
+    detour_clearance_m: float = param(
+        1.0, "an obstacle closer than this to the segment blocks it, m (about r)", gt=0, search=(0.5, 2.0))
     search_yaw_rate_rad_s: float = param(
         0.5, "improvement: with no neighbour in view, turn at this rate to look for them (0 = off), rad/s",
         ge=0, search=(0.0, 1.5))

@@ -15,6 +15,7 @@ import numpy as np
 
 from pacnav_onboard.core.planning.avoidance import avoidance_vector
 from pacnav_onboard.core.planning.command import heading, horizontal_command, vertical_speed
+from pacnav_onboard.core.planning.detour import detour
 from pacnav_onboard.core.planning.heading_search import search_yaw
 from pacnav_onboard.core.messages import DetectionFrame, OwnState, Scan, TrackSet, VelocityCommand
 from pacnav_onboard.core.planning.navigator import NavigationContext, Navigator
@@ -67,6 +68,8 @@ class Pipeline:
         self._target_id: int | None = None
         self._search_yaw_rate_rad_s = 0.0 if planner.faithful else planner.search_yaw_rate_rad_s
         self._search_yaw_rad: float | None = None
+        self._detour = planner.detour and not planner.faithful
+        self._detour_side = 0
 
     def _obstacles_from(self, scan: Scan | None) -> np.ndarray:
         """Scan obstacles in the local frame, converted once per scan (the service hands the same scan
@@ -103,12 +106,16 @@ class Pipeline:
 
         neighbours = context.neighbours_enu_m
         scan_points = self._obstacles_from(scan)
+        n = decision.navigation_enu_m_s
+        if self._detour:
+            n, self._detour_side = detour(p, n, scan_points, s.detour_lookahead_m, s.detour_clearance_m,
+                                          self._detour_side)
         obstacles = np.concatenate([scan_points, neighbours]) if len(neighbours) else scan_points
         c = avoidance_vector(p, obstacles, self.previous_command_enu_m_s, s.safety_radius_m,
                              s.influence_radius_m, s.avoidance_gain, s.clamp_clearance_m,
                              s.repulsion_below_speed_m_s)
         dt = 0.0 if self.previous_t_s is None else now_s - self.previous_t_s
-        u_x, u_y = horizontal_command(decision.navigation_enu_m_s, c, self.previous_command_enu_m_s, s.max_speed_m_s,
+        u_x, u_y = horizontal_command(n, c, self.previous_command_enu_m_s, s.max_speed_m_s,
                                       s.max_accel_m_s2, dt)
         u = np.array([u_x, u_y])
         vz = vertical_speed(float(own_state.position_enu_m[2]), s.altitude_m, s.altitude_gain_per_s,
@@ -131,7 +138,7 @@ class Pipeline:
             Diagnostics(informed=self.goal_enu_m is not None, target_id=decision.target_id,
                         target_enu_m=decision.target_enu_m, target_switched=switched,
                         candidate_scores=decision.candidate_scores, track_count=len(tracks),
-                        obstacle_count=len(scan_points), navigation_enu_m_s=decision.navigation_enu_m_s,
+                        obstacle_count=len(scan_points), navigation_enu_m_s=n,
                         avoidance_enu_m_s=c, tracks=tracks, rejected_detections=rejected,
                         mode=decision.mode or _mode(self.goal_enu_m is not None, decision.target_id)))
 
