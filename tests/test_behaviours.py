@@ -112,7 +112,10 @@ def test_lost_follower_with_nothing_ever_seen_searches_until_it_has_seen_someone
 
 # --- informed regroup -----------------------------------------------------------------------------------
 
-def regroup_step(regroup, t, neighbours, settings=S):
+ONE = PlannerSettings(regroup_min_neighbours=1)   # the unit tests below keep one neighbour as enough
+
+
+def regroup_step(regroup, t, neighbours, settings=ONE):
     neighbours = np.array(neighbours, float).reshape(-1, 2)
     return regroup.navigate(t, P0, neighbours, np.hypot(neighbours[:, 0], neighbours[:, 1]), settings)
 
@@ -132,7 +135,7 @@ def test_regroup_turns_back_towards_the_neighbours_last_seen_at_the_return_speed
 
 
 def test_regroup_with_zero_return_speed_stops():
-    settings = PlannerSettings(regroup_return_speed_m_s=0.0)
+    settings = PlannerSettings(regroup_return_speed_m_s=0.0, regroup_min_neighbours=1)
     regroup = Regroup()
     regroup_step(regroup, 0.0, [[-5.0, 0.0]], settings)
     assert np.allclose(regroup_step(regroup, 0.1, [], settings), 0.0)
@@ -170,7 +173,7 @@ def test_regroup_lasts_until_the_neighbours_are_within_the_rejoin_distance():
 
 
 def test_regroup_counts_neighbours_against_the_minimum():
-    settings = PlannerSettings(regroup_min_neighbours=2)
+    settings = PlannerSettings()   # two by default: two informed drones flying together still regroup
     assert regroup_step(Regroup(), 0.0, [[-3.0, 0.0]], settings) is not None
     assert regroup_step(Regroup(), 0.0, [[-3.0, 0.0], [-4.0, 1.0]], settings) is None
 

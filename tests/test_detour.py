@@ -74,8 +74,9 @@ def navigation(pipeline, seconds=1.0):
     return outs[-1].diagnostics.navigation_enu_m_s
 
 
-def test_the_pipeline_detours_with_the_switch_on_and_not_with_it_off_or_faithful():
-    straight = [navigation(Pipeline(config(**keys))) for keys in ({"detour": False}, {"faithful": True})]
+def test_the_pipeline_detours_pacnav_with_the_switch_on_and_not_off_faithful_or_a_baseline():
+    keys = ({"detour": False}, {"faithful": True}, {"navigator": "boids"}, {"navigator": "nearest"})
+    straight = [navigation(Pipeline(config(**k))) for k in keys]
     for n in straight:
         assert n[0] > 0.5 and abs(n[1]) < 1e-9
     turned = navigation(Pipeline(config()))

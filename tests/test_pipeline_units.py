@@ -78,6 +78,7 @@ class Recorder:
     """A navigator that records what it is given and always asks for 0.5 m/s east."""
 
     name = "recorder"
+    detours = False
 
     def __init__(self):
         self.contexts = []

@@ -85,7 +85,7 @@ class PlannerSettings:
         10.0, "neighbours beyond this no longer count as kept (keep it below the detection range), m",
         gt=0, search=(5.0, 14.0))
     regroup_min_neighbours: int = param(
-        1, "an informed drone regroups when fewer neighbours than this are within regroup_distance_m",
+        2, "an informed drone regroups when fewer neighbours than this are within regroup_distance_m",
         ge=1, search=(1, 3))
     regroup_rejoin_m: float = param(
         6.0, "a regroup ends once regroup_min_neighbours are within this distance again, m",
@@ -99,7 +99,7 @@ class PlannerSettings:
         0.5, "speed back towards where the neighbours were last seen while regrouping (0 = stop and wait), m/s",
         ge=0, search=(0.0, 1.0))
     detour: bool = param(
-        True, "improvement: turn n to the nearest direction the scan shows clear for detour_lookahead_m")
+        True, "improvement: turn PACNav's n to the nearest direction the scan shows clear for detour_lookahead_m")
     detour_lookahead_m: float = param(
         3.0, "length of the segment along n that must be clear of scan obstacles, m",
         gt=0, search=(1.0, 6.0))

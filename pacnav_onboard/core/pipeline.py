@@ -68,7 +68,7 @@ class Pipeline:
         self._target_id: int | None = None
         self._search_yaw_rate_rad_s = 0.0 if planner.faithful else planner.search_yaw_rate_rad_s
         self._search_yaw_rad: float | None = None
-        self._detour = planner.detour and not planner.faithful
+        self._detour = planner.detour and not planner.faithful and self.navigator.detours
         self._detour_side = 0
 
     def _obstacles_from(self, scan: Scan | None) -> np.ndarray:

@@ -44,6 +44,7 @@ class NearestNavigator:
     against PACNav this isolates the target selection by persistence and similarity."""
 
     name = "nearest"
+    detours = False   # the baselines fly their published rules
 
     def decide(self, context: NavigationContext) -> NavigationDecision:
         s = context.settings
@@ -73,6 +74,7 @@ class BoidsNavigator:
     Without neighbours an uninformed drone holds. The weights are `BoidsSettings` (`[boids]`)."""
 
     name = "boids"
+    detours = False   # the baselines fly their published rules
 
     def __init__(self, params: BoidsSettings = BoidsSettings()) -> None:
         self.params = params
@@ -111,6 +113,7 @@ class CouzinNavigator:
     dynamics and the pipeline's acceleration limit. α, ρ, ω and s/V_max are `CouzinSettings` (`[couzin]`)."""
 
     name = "couzin"
+    detours = False   # the baselines fly their published rules
 
     def __init__(self, params: CouzinSettings = CouzinSettings()) -> None:
         self.params = params

@@ -8,6 +8,7 @@ lies within `clearance_m` of that segment, n is turned, keeping its norm, to the
 segment is clear; while a detour lasts it keeps turning to the same side, so that it does not swap
 sides every tick in front of a trunk it sees head-on.
 The avoidance stays in charge near trunks and drones; neighbours are not obstacles here (they move).
+Only an n that aims at a place is turned (`Navigator.detours`); a steering sum such as boids' is not.
 """
 
 from __future__ import annotations

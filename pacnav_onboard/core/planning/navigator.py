@@ -58,5 +58,8 @@ class Navigator(Protocol):
     """Stateful per drone (it may remember its previous target); pure apart from that state."""
 
     name: str
+    # whether n aims at a place (a look-ahead point, the goal), so that the pipeline's detour
+    # (`detour.py`) may turn it round a trunk; a steering sum (boids, couzin) is no aim and is left alone
+    detours: bool
 
     def decide(self, context: NavigationContext) -> NavigationDecision: ...

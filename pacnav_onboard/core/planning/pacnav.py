@@ -36,6 +36,7 @@ class PacnavNavigator:
     otherwise the improvements named in the settings apply (docs/design.md §4, pitfalls)."""
 
     name = "pacnav"
+    detours = True
 
     def __init__(self, settings: PlannerSettings) -> None:
         self.switching_margin = 0.0 if settings.faithful else settings.switching_margin
