@@ -87,6 +87,14 @@ class LandedState(enum.IntEnum):
     LANDING = 4
 
 
+class MavSeverity(enum.IntEnum):
+    """STATUSTEXT severity (RFC 5424 levels)."""
+
+    CRITICAL = 2
+    WARNING = 4
+    INFO = 6
+
+
 class ParamType(enum.IntEnum):
     INT8 = 2
     INT16 = 4

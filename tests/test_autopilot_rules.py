@@ -7,7 +7,7 @@ import math
 import pytest
 
 from drivers.autopilot import Flavour, Mode
-from drivers.mavlink_tables import ARM_MAGIC_FORCE, PX4, LandedState, MavResult, ModeFlag, px4_custom_mode
+from drivers.mavlink_tables import ARM_MAGIC_FORCE, PX4, LandedState, MavResult, MavSeverity, ModeFlag, px4_custom_mode
 from sim_bridge.emulator import rules
 from sim_bridge.emulator.parameters import Parameters
 
@@ -210,10 +210,24 @@ def test_px4_takeoff_takes_param7_as_amsl_or_mis_takeoff_alt_and_waits_for_armin
     assert rules.supervise(pending.state, 1.0, 0.0, 0.0, p).state.takeoff_up_m == pytest.approx(6.0)   # waits
     armed = rules.arm(pending.state, 2.0, p).state
     assert armed.takeoff_up_m == pytest.approx(6.0) and rules.landed_state(armed) is LandedState.TAKEOFF
-    in_air = rules.takeoff(px4(armed=True, airborne=True), takeoff_params(NAN), HOME_AMSL_M, p)
-    assert in_air.result == MavResult.ACCEPTED
-    done = rules.supervise(in_air.state, 1.0, 8.0, 0.0, p)                                     # already higher
+    in_air = rules.takeoff(px4(armed=True, airborne=True), takeoff_params(NAN), HOME_AMSL_M, p, up_m=8.0)
+    assert in_air.result == MavResult.ACCEPTED and in_air.state.takeoff_up_m == pytest.approx(11.5)  # 8 m + 3.5 m
+    done = rules.supervise(in_air.state, 1.0, 11.45, 0.0, p)
     assert done.state.mode is Mode.HOLD and done.events == (rules.TAKEOFF_COMPLETE,)
+
+
+def test_px4_raises_a_takeoff_altitude_below_the_minimum_and_says_so():
+    p = params(Flavour.PX4)                                                                     # MIS_TAKEOFF_ALT 2.5
+    mavproxy = rules.takeoff(px4(armed=True), takeoff_params(3.0), HOME_AMSL_M, p)             # `takeoff 3`: AMSL
+    assert mavproxy.state.takeoff_up_m == pytest.approx(2.5)
+    assert mavproxy.statustexts == ((MavSeverity.CRITICAL, "Using minimum takeoff altitude: 2.50 m"),)
+    assert rules.supervise(mavproxy.state, 1.0, 0.0, 0.0, p).state.takeoff_up_m == pytest.approx(2.5)  # not done
+    quiet = rules.takeoff(px4(armed=True), takeoff_params(HOME_AMSL_M + 2.45), HOME_AMSL_M, p)  # within 10 cm
+    assert quiet.state.takeoff_up_m == pytest.approx(2.5) and quiet.statustexts == ()
+    default = rules.takeoff(px4(armed=True), takeoff_params(NAN), HOME_AMSL_M, p)
+    assert default.statustexts == ((MavSeverity.INFO, "Using minimum takeoff altitude: 2.50 m"),)
+    higher = rules.takeoff(px4(armed=True), takeoff_params(HOME_AMSL_M + 2.6), HOME_AMSL_M, p)
+    assert higher.state.takeoff_up_m == pytest.approx(2.6) and higher.statustexts == ()
 
 
 @pytest.mark.parametrize("custom_mode, param3, result", [(4, 0.0, MavResult.ACCEPTED), (5, 0.0, MavResult.ACCEPTED),

@@ -16,7 +16,7 @@ from drivers.mavlink_session import (
 )
 from drivers.mavlink_tables import (
     ARDUPILOT, FLAVOURS, PX4, TYPE_MASK_VELOCITY_YAW, LandedState, MavAutopilot, MavCmd, MavComponent, MavFrame,
-    MavResult, MavState, MavType, ModeFlag, MsgId, ParamType, ProtocolCapability, px4_custom_mode,
+    MavResult, MavSeverity, MavState, MavType, ModeFlag, MsgId, ParamType, ProtocolCapability, px4_custom_mode,
 )
 from pacnav_onboard.core.messages import VelocityCommand
 from pacnav_onboard.config.settings import AutopilotSettings
@@ -27,7 +27,7 @@ from pacnav_onboard.config.settings import AutopilotSettings
 @pytest.mark.parametrize("enum_type, prefix", [
     (MavAutopilot, "MAV_AUTOPILOT_"), (MavType, "MAV_TYPE_"), (MavState, "MAV_STATE_"), (MavCmd, "MAV_CMD_"),
     (MavResult, "MAV_RESULT_"), (MavFrame, "MAV_FRAME_"), (LandedState, "MAV_LANDED_STATE_"),
-    (ParamType, "MAV_PARAM_TYPE_"), (ModeFlag, "MAV_MODE_FLAG_"), (MavComponent, "MAV_COMP_ID_"),
+    (ParamType, "MAV_PARAM_TYPE_"), (MavSeverity, "MAV_SEVERITY_"), (ModeFlag, "MAV_MODE_FLAG_"), (MavComponent, "MAV_COMP_ID_"),
     (ProtocolCapability, "MAV_PROTOCOL_CAPABILITY_"), (MsgId, "MAVLINK_MSG_ID_"),
 ])
 def test_numbers_match_the_dialect(enum_type, prefix):

@@ -32,7 +32,7 @@ class MavProxy:
         self.lines: list[str] = []
         self._process = subprocess.Popen(
             [sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{port}", "--no-state",
-             "--default-modules=mode,param,cmdlong,misc"],
+             "--default-modules=mode,param,cmdlong,misc,arm"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=cwd, text=True,
             bufsize=1, env={**os.environ, "PYTHONUNBUFFERED": "1"})
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -104,5 +104,42 @@ def test_mavproxy_reads_heartbeat_mode_position_and_changes_mode(flavour, tmp_pa
                 proxy.expect(r"Mode LAND")
                 wait_mode(thread, Mode.LAND)
             assert thread.snapshot().mode_commands_received >= 1
+        finally:
+            proxy.close()
+
+
+def wait_for(thread, predicate, timeout_s: float, what: str):
+    deadline_s = time.monotonic() + timeout_s
+    while not predicate(snapshot := thread.snapshot()):
+        assert time.monotonic() < deadline_s, f"{what} never happened; events: {snapshot.events}"
+        time.sleep(0.05)
+    return snapshot
+
+
+@pytest.mark.parametrize("flavour", [Flavour.PX4, Flavour.ARDUPILOT])
+def test_mavproxy_takeoff_3_climbs_and_stays_armed(flavour, tmp_path):
+    """MAVProxy's `takeoff 3` puts 3 in NAV_TAKEOFF's param7: PX4 reads it as AMSL, far below home, and
+    raises it to MIS_TAKEOFF_ALT (2.5 m) with a STATUSTEXT; ArduPilot reads 3 m above home."""
+    port = free_udp_port()
+    with emulator_thread(flavour, port, system_id=1, parameters={"COM_DISARM_PRFLT": 3.0}
+                         if flavour is Flavour.PX4 else {"DISARM_DELAY": 3}) as thread:
+        proxy = MavProxy(port, tmp_path)
+        try:
+            proxy.expect(r"online system 1")
+            if flavour is Flavour.ARDUPILOT:
+                proxy.send("mode GUIDED")
+                wait_mode(thread, Mode.OFFBOARD)
+            proxy.send("arm throttle")
+            wait_for(thread, lambda s: s.armed, 5.0, "arming")
+            proxy.send("takeoff 3")
+            height_m = 2.5 if flavour is Flavour.PX4 else 3.0
+            if flavour is Flavour.PX4:
+                proxy.expect(r"Using minimum takeoff altitude: 2\.50 m")
+            done = wait_for(thread, lambda s: "take-off complete" in [t for _, t in s.events], 10.0, "take-off")
+            assert done.position_enu_m[2] == pytest.approx(height_m, abs=0.15)
+            time.sleep(3.5)                                     # longer than the auto-disarm delay on the ground
+            after = thread.snapshot()
+            assert after.armed and after.position_enu_m[2] == pytest.approx(height_m, abs=0.15)
+            assert after.mode is (Mode.HOLD if flavour is Flavour.PX4 else Mode.OFFBOARD)
         finally:
             proxy.close()

@@ -199,6 +199,10 @@ def test_mission_list_is_empty_and_timesync_answers():
     assert (count.count, count.target_system, count.target_component) == (0, 255, 190)
     ack = of_type(client.send(mavlink.MAVLink_mission_clear_all_message(1, 1, 0)), "MISSION_ACK")[0]
     assert ack.type == 0
+    empty = of_type(client.send(mavlink.MAVLink_mission_count_message(1, 1, 0, 0)), "MISSION_ACK")[0]   # upload of 0
+    assert empty.type == mavlink.MAV_MISSION_ACCEPTED
+    one = of_type(client.send(mavlink.MAVLink_mission_count_message(1, 1, 1, 0)), "MISSION_ACK")[0]
+    assert one.type == mavlink.MAV_MISSION_NO_SPACE
     client.t_s = 12.5
     reply = of_type(client.send(mavlink.MAVLink_timesync_message(0, 777)), "TIMESYNC")[0]
     assert (reply.tc1, reply.ts1) == (12_500_000_000, 777)

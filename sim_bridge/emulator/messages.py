@@ -88,7 +88,8 @@ def _cmd_arm(v: VehicleEmulator, p, now_s):
 
 
 def _cmd_takeoff(v: VehicleEmulator, p, now_s):
-    return v.apply(rules.takeoff(v.rules, p, v.home[2], v.parameters), now_s), []
+    up_m = float(v.state.local_position_enu_m()[2])
+    return v.apply(rules.takeoff(v.rules, p, v.home[2], v.parameters, up_m), now_s), []
 
 
 def _takeoff_frame_refused(v: VehicleEmulator, msg) -> MavResult | None:

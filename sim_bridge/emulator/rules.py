@@ -33,8 +33,8 @@ from dataclasses import dataclass
 from typing import Mapping
 
 from drivers.autopilot import Flavour, Mode
-from drivers.mavlink_tables import (ARM_MAGIC_FORCE, FLAVOURS, FlavourTable, LandedState, MavResult, ModeFlag,
-                                    px4_custom_mode, px4_main_sub)
+from drivers.mavlink_tables import (ARM_MAGIC_FORCE, FLAVOURS, FlavourTable, LandedState, MavResult, MavSeverity,
+                                    ModeFlag, px4_custom_mode, px4_main_sub)
 
 #: local up above which an armed vehicle counts as airborne (the land detector's "not landed")
 AIRBORNE_UP_M = 0.1
@@ -44,6 +44,8 @@ GROUND_UP_M = 0.05
 TOUCHDOWN_SINK_M_S = 0.3
 #: take-off is complete within this of the take-off height
 TAKEOFF_REACHED_M = 0.1
+#: PX4 navigator/takeoff.cpp: a take-off altitude raised by less than this is raised without a complaint
+PX4_TAKEOFF_RAISE_QUIET_M = 0.1
 #: ArduCopter/land_detector.cpp: LAND_DETECTOR_TRIGGER_SEC, after which Land mode disarms
 #: (ArduCopter/mode_land.cpp disarms as soon as land_complete is set)
 ARDUPILOT_LAND_DETECT_S = 1.0
@@ -121,12 +123,13 @@ class RulesState:
 
 @dataclass(frozen=True)
 class Outcome:
-    """A rule applied: the new state, the answer to a request (None for time-driven rules) and what
-    happened, as event texts in order."""
+    """A rule applied: the new state, the answer to a request (None for time-driven rules), what
+    happened as event texts in order, and what the autopilot tells a ground station (STATUSTEXT)."""
 
     state: RulesState
     result: MavResult | None = None
     events: tuple[str, ...] = ()
+    statustexts: tuple[tuple[MavSeverity, str], ...] = ()
 
 
 def boot(flavour: Flavour) -> RulesState:
@@ -297,8 +300,9 @@ def arm(state: RulesState, now_s: float, params: Mapping[str, float]) -> Outcome
     if state.armed:
         return Outcome(state, MavResult.ACCEPTED)
     if state.flavour is Flavour.ARDUPILOT:
-        if state.custom_mode not in _ARDUPILOT_ARMABLE_MODES:
-            return Outcome(state, MavResult.FAILED, ("arming refused: mode not armable",))
+        if state.custom_mode not in _ARDUPILOT_ARMABLE_MODES:   # AP_Arming::check_failed prefixes "Arm: "
+            return Outcome(state, MavResult.FAILED, ("arming refused: mode not armable",),
+                           ((MavSeverity.CRITICAL, "Arm: Mode not armable"),))
     else:
         reason = ("mode prevents arming" if _px4_prevents_arming(state)
                   else _px4_cannot_run(state, state.custom_mode, now_s, params))
@@ -316,8 +320,10 @@ def disarm(state: RulesState, magic: float, why: str = "commanded") -> Outcome:
     AP_Arming_Copter.cpp `disarm` ("do not allow disarm via mavlink if we think we are flying") →
     FAILED."""
     if state.armed and state.airborne and int(magic) != ARM_MAGIC_FORCE:
-        result = MavResult.TEMPORARILY_REJECTED if state.flavour is Flavour.PX4 else MavResult.FAILED
-        return Outcome(state, result, ("disarm refused: not landed",))
+        if state.flavour is Flavour.PX4:
+            return Outcome(state, MavResult.TEMPORARILY_REJECTED, ("disarm refused: not landed",),
+                           ((MavSeverity.CRITICAL, "Disarming denied: not landed"),))
+        return Outcome(state, MavResult.FAILED, ("disarm refused: not landed",))
     return _disarmed(state, why)
 
 
@@ -335,24 +341,45 @@ def _disarmed(state: RulesState, why: str) -> Outcome:
     return Outcome(disarmed, MavResult.ACCEPTED, events)
 
 
-def takeoff(state: RulesState, params7: tuple[float, ...], home_amsl_m: float, params: Mapping[str, float]) -> Outcome:
-    """NAV_TAKEOFF. PX4 (Commander.cpp `handle_command` → UserModeIntention `change` to Takeoff, which
-    can always run here, so ACCEPTED armed or not, on the ground or in the air): Takeoff mode, param7
-    the altitude AMSL, NaN meaning MIS_TAKEOFF_ALT above home; disarmed, the take-off waits for arming
-    (`_px4_start_takeoff`). ArduPilot (GCS_Mavlink.cpp `handle_MAV_CMD_NAV_TAKEOFF` → mode.cpp
-    `do_user_takeoff`): armed, on the ground (land_complete), in a mode with user take-off (GUIDED,
-    Loiter, PosHold; AltHold, Sport, FlowHold when param3 lets the pilot navigate), param7 the height
-    above home, which must be above the vehicle; MAV_RESULT_FAILED otherwise."""
+def px4_takeoff_height_m(p7: float, up_m: float, home_amsl_m: float,
+                         params: Mapping[str, float]) -> tuple[float, tuple[tuple[MavSeverity, str], ...]]:
+    """PX4 v1.14 navigator/takeoff.cpp `set_takeoff_position` (home valid): the take-off altitude is
+    NAV_TAKEOFF's param7 (AMSL), at least the current altitude plus MIS_TAKEOFF_ALT; one below that is
+    raised and, when more than 10 cm below, reported as critical "Using minimum takeoff altitude";
+    NaN takes the minimum with the same text at info level. So MAVProxy's `takeoff 3` (3 m AMSL, far
+    below home) climbs to MIS_TAKEOFF_ALT. (PX4's main branch later dropped the raise: there a
+    take-off below the vehicle ends at once where it is, "Already higher than takeoff altitude".)"""
+    minimum_m = up_m + params["MIS_TAKEOFF_ALT"]
+    text = f"Using minimum takeoff altitude: {params['MIS_TAKEOFF_ALT']:.2f} m"
+    if not math.isfinite(p7):
+        return minimum_m, ((MavSeverity.INFO, text),)
+    height_m = p7 - home_amsl_m
+    if height_m >= minimum_m:
+        return height_m, ()
+    return minimum_m, ((MavSeverity.CRITICAL, text),) if height_m < minimum_m - PX4_TAKEOFF_RAISE_QUIET_M else ()
+
+
+def takeoff(state: RulesState, params7: tuple[float, ...], home_amsl_m: float, params: Mapping[str, float],
+            up_m: float = 0.0) -> Outcome:
+    """NAV_TAKEOFF at local height `up_m`. PX4 (Commander.cpp `handle_command` → UserModeIntention
+    `change` to Takeoff, which can always run here, so ACCEPTED armed or not, on the ground or in the
+    air): Takeoff mode to `px4_takeoff_height_m`; disarmed, the take-off waits for arming
+    (`_px4_start_takeoff`). ArduPilot (GCS_Mavlink.cpp `handle_MAV_CMD_NAV_TAKEOFF`: COMMAND_LONG is
+    read as MAV_FRAME_GLOBAL_RELATIVE_ALT, param7 the height above home in metres, param3 = 0 "must
+    navigate" → mode.cpp `do_user_takeoff`): armed, on the ground (land_complete), in a mode with user
+    take-off (GUIDED, Loiter, PosHold; AltHold, Sport, FlowHold when param3 lets the pilot navigate),
+    the height above the vehicle (`takeoff_alt_cm <= current_loc.alt` fails); MAV_RESULT_FAILED
+    otherwise. ArduPilot never raises a height: it refuses it."""
     p7 = params7[6]
     if state.flavour is Flavour.PX4:
-        height_m = p7 - home_amsl_m if math.isfinite(p7) else params["MIS_TAKEOFF_ALT"]
+        height_m, texts = px4_takeoff_height_m(p7, up_m, home_amsl_m, params)
         outcome = set_mode(state, Mode.TAKEOFF, "NAV_TAKEOFF")
         pending = dataclasses.replace(outcome.state, takeoff_up_m=float(height_m))
-        if not state.armed:
-            return Outcome(pending, MavResult.ACCEPTED, (*outcome.events, f"take-off to {height_m:.2f} m on arming"))
-        return Outcome(pending, MavResult.ACCEPTED, (*outcome.events, f"take-off to {height_m:.2f} m"))
+        when = " on arming" if not state.armed else ""
+        return Outcome(pending, MavResult.ACCEPTED, (*outcome.events, f"take-off to {height_m:.2f} m{when}"), texts)
     modes = _ARDUPILOT_TAKEOFF_MODES | (_ARDUPILOT_TAKEOFF_MODES_PILOT_NAVIGATES if params7[2] != 0 else set())
-    if not state.armed or state.airborne or state.custom_mode not in modes or not (math.isfinite(p7) and p7 > 0):
+    if (not state.armed or state.airborne or state.custom_mode not in modes
+            or not (math.isfinite(p7) and p7 > up_m)):
         return Outcome(state, MavResult.FAILED, ("take-off refused",))
     return Outcome(dataclasses.replace(state, takeoff_up_m=float(p7)), MavResult.ACCEPTED, (f"take-off to {p7:.2f} m",))
 

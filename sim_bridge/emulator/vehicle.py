@@ -81,6 +81,7 @@ class VehicleEmulator:
         self.setpoints_received = 0
         self.mode_commands_received = 0
         self.events: collections.deque[tuple[float, str]] = collections.deque(maxlen=200)
+        self._statustexts: list = []       # STATUSTEXT the rules announced, sent with the next telemetry
 
     @property
     def mode(self) -> Mode:
@@ -109,6 +110,9 @@ class VehicleEmulator:
         before, after = self.rules, outcome.state
         self.rules = after
         position = self.state.local_position_enu_m()
+        for severity, text in outcome.statustexts:
+            self.events.append((now_s, f"statustext: {text}"))
+            self._statustexts.append(mavlink.MAVLink_statustext_message(int(severity), text.encode()[:50]))
         for text in outcome.events:
             self.events.append((now_s, text))
             if text == rules.TAKEOFF_COMPLETE:   # holds there, or where it is when it was already higher
@@ -234,8 +238,10 @@ class VehicleEmulator:
         return self.telemetry(now_s)
 
     def telemetry(self, now_s: float) -> list:
-        """The periodic messages due at `now_s`, at the rates clients asked for."""
-        return self.streams.due(self, now_s)
+        """The periodic messages due at `now_s`, at the rates clients asked for, after the STATUSTEXT
+        announced since the last call."""
+        announced, self._statustexts = self._statustexts, []
+        return announced + self.streams.due(self, now_s)
 
     def snapshot(self, now_s: float) -> EmulatorSnapshot:
         position = self.state.local_position_enu_m()

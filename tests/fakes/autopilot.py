@@ -99,7 +99,7 @@ class _Vehicle:
         if cmd.command == MavCmd.COMPONENT_ARM_DISARM:
             outcome = rules.arm_disarm(self.rules, p, self.t_s, self.parameters)
         elif cmd.command == MavCmd.NAV_TAKEOFF:
-            outcome = rules.takeoff(self.rules, p, _HOME_AMSL_M, self.parameters)
+            outcome = rules.takeoff(self.rules, p, _HOME_AMSL_M, self.parameters, float(self.position_enu_m[2]))
         elif cmd.command == MavCmd.DO_SET_MODE:
             outcome = rules.request_mode(self.rules, int(p[0]), self.table.custom_mode_from_params(*p[:3]), self.t_s,
                                          self.parameters)
