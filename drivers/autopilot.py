@@ -36,7 +36,7 @@ class Mode(enum.Enum):
 @dataclass(frozen=True, eq=False)
 class AutopilotStatus:
     """Latest view of the autopilot. `state` is None until a local position has been received;
-    `link_up` is false once the autopilot's heartbeat has been silent for the configured timeout."""
+    `link_up` is false once the autopilot has been silent for the configured timeout."""
 
     t_s: float
     link_up: bool
@@ -48,6 +48,9 @@ class AutopilotStatus:
     state: OwnState | None
     mode_changed_externally: bool = False
     packets_rejected: int = 0
+    #: how long no setpoint had gone out when the vehicle was last seen leaving OFFBOARD/GUIDED (None:
+    #: it has not left, or the service asked for a mode since); the supervisor tells our own gap by it
+    offboard_left_after_gap_s: float | None = None
 
 
 class AutopilotLink(Protocol):

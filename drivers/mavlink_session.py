@@ -180,14 +180,18 @@ class AutopilotSession:
     """State of one companion↔autopilot link.
 
     Link supervision: the link is up from the first autopilot heartbeat until `heartbeat_timeout_s`
-    passes without one (`poll`). On loss the state stops counting as fresh and every mode expectation
-    is dropped: setpoints are withheld until a new local position arrives after the link is back, and
-    offboard is never re-entered by the session itself.
+    passes without any valid frame of the bound autopilot (`poll`): its position and attitude arrive at
+    20-50 Hz, so a lossy radio that drops heartbeats now and then does not flap the link, while a
+    silent autopilot is still found out after the timeout. On loss the state stops counting as fresh
+    and every mode expectation is dropped: setpoints are withheld until a new local position arrives
+    after the link is back, and offboard is never re-entered by the session itself.
 
     Mode ownership: each mode request records the modes that may follow it (its flavour's table). A
     heartbeat showing another mode while armed means someone else (pilot, ground station, an autopilot
     failsafe) took over: `mode_changed_externally` is set and setpoints are withheld until the service
-    asks for a mode again.
+    asks for a mode again. Leaving OFFBOARD while our own setpoints had been missing for the autopilot's
+    loss timeout (`offboard_loss_timeout_s`) is told apart: the gap is reported (`offboard_left_after_gap_s`) and the flag is
+    not set, so the supervisor decides whether to take the vehicle back (docs/mavlink.md).
     """
 
     def __init__(self, settings: AutopilotSettings, *, state_max_age_s: float = 1.0,
@@ -204,7 +208,8 @@ class AutopilotSession:
         self.component_id = 0
         self.packets_rejected = 0
         self._link_up = False
-        self._last_heartbeat_s = -math.inf
+        self._last_heard_s = -math.inf     # last valid frame of the bound autopilot
+        self._left_offboard_gap_s: float | None = None
         self._armed = False
         self._mode = Mode.UNKNOWN
         self._landed_state: int | None = None
@@ -230,6 +235,8 @@ class AutopilotSession:
             return Received(False)
         if not self.component_id or component_id != self.component_id:
             return Received(False)           # other components of our vehicle, or no autopilot yet
+        if self._link_up:
+            self._last_heard_s = now_s       # any valid frame of the autopilot proves the link alive
         if isinstance(message, LocalPositionNed):
             if not np.all(np.isfinite(message.position_ned_m + message.velocity_ned_m_s)):
                 self.packets_rejected += 1
@@ -246,14 +253,14 @@ class AutopilotSession:
         self.packets_rejected += 1
 
     def poll(self, now_s: float) -> LinkEvent | None:
-        """Supervise the heartbeat; returns LOST once when it has been silent for the timeout.
+        """Supervise the link; returns LOST once when the autopilot has been silent for the timeout.
 
         Silence is only judged over time we were listening: after a gap between polls (the event loop
         itself stalled) the backlog of received packets is read first, so our own stall does not pass
         for the autopilot's."""
         listening = now_s - self._last_poll_s <= self._poll_gap_s
         self._last_poll_s = now_s
-        if listening and self._link_up and now_s - self._last_heartbeat_s > self._settings.heartbeat_timeout_s:
+        if listening and self._link_up and now_s - self._last_heard_s > self._settings.heartbeat_timeout_s:
             self._link_up = False
             self._state_fresh = False
             self._expected = None
@@ -275,9 +282,14 @@ class AutopilotSession:
 
     def _on_heartbeat(self, hb: Heartbeat, now_s: float) -> LinkEvent | None:
         assert self.table is not None
-        self._last_heartbeat_s = now_s
+        self._last_heard_s = now_s
         self._armed = bool(hb.base_mode & ModeFlag.SAFETY_ARMED)
+        previous = self._mode
         self._mode = self.table.mode_of(hb.custom_mode) if hb.base_mode & ModeFlag.CUSTOM_MODE_ENABLED else Mode.OTHER
+        if self._mode is Mode.OFFBOARD:
+            self._left_offboard_gap_s = None
+        elif previous is Mode.OFFBOARD:
+            self._left_offboard_gap_s = now_s - self._last_setpoint_s
         self._supervise_mode(now_s)
         if not self._link_up:
             self._link_up = True
@@ -296,8 +308,14 @@ class AutopilotSession:
         if not self._armed:
             self._expected = None            # on the ground nobody is being fought
         elif self._expected is not None and self._mode not in self._expected:
-            self._external = True
+            # left our mode while we were streaming: someone else's choice; during our own gap the
+            # supervisor judges (the autopilot's setpoint-loss failsafe is the likely cause)
+            self._external = not self._own_gap()
             self._expected = None
+
+    def _own_gap(self) -> bool:
+        gap_s = self._left_offboard_gap_s
+        return gap_s is not None and gap_s >= self._settings.offboard_loss_timeout_s
 
     def _on_position(self, msg: LocalPositionNed, now_s: float) -> None:
         self._state = OwnState(now_s, ned_to_enu(msg.position_ned_m), ned_to_enu(msg.velocity_ned_m_s),
@@ -319,7 +337,8 @@ class AutopilotSession:
         return AutopilotStatus(
             t_s=now_s, link_up=self._link_up, flavour=table.flavour if table else Flavour.UNKNOWN,
             system_id=self.system_id, armed=self._armed, in_air=self._in_air(), mode=self._mode,
-            state=self._state, mode_changed_externally=self._external, packets_rejected=self.packets_rejected)
+            state=self._state, mode_changed_externally=self._external, packets_rejected=self.packets_rejected,
+            offboard_left_after_gap_s=self._left_offboard_gap_s)
 
     def _in_air(self) -> bool:
         if self._landed_state is not None:
@@ -381,6 +400,7 @@ class AutopilotSession:
         """A request that leads to one of `modes` is on its way (backends whose library sends the
         command itself call this; the command builders below call it for theirs)."""
         self._external = False
+        self._left_offboard_gap_s = None
         self._pending = (modes, now_s + self._mode_grace_s)
 
     def mode_command(self, mode: Mode, now_s: float) -> CommandLong:

@@ -219,6 +219,8 @@ class MavsdkLink:
     async def arm(self) -> None:
         self._require()
         assert self._action is not None
+        if self.status().armed:
+            return                       # idempotent, as the pymavlink backend
         await self._act("arm", self._action.arm())
         await self._until(lambda s: s.armed, 2.0, "not armed")
 

@@ -157,12 +157,16 @@ class PymavlinkLink:
     """`AutopilotLink` over pymavlink. `async with PymavlinkLink(settings) as link:` opens the connection
     and starts the supervisor task; it does not wait for the autopilot (watch `status().link_up`).
 
-    `reconnects` counts transport re-opens after a link loss. Commands are retried up to
-    `command_retries` times, `command_timeout_s` apart, and raise `AutopilotCommandError` when refused.
+    `reconnects` counts transport re-opens after a link loss. Commands are sent up to `command_retries`
+    times, waiting `command_timeout_s` for the first acknowledgement and twice as long for each retry
+    (a lossy radio gets time, a dead one is given up within the service's action timeout), with the
+    confirmation field counting the retransmissions as the MAVLink command protocol asks; they raise
+    `AutopilotCommandError` when refused. Every command is idempotent: arming an armed vehicle or asking
+    for the mode it is in sends nothing, and a retransmission of an accepted command changes nothing.
     """
 
     def __init__(self, settings: AutopilotSettings, *, clock: Callable[[], float] = time.time,
-                 rng: random.Random | None = None, command_timeout_s: float = 1.0, command_retries: int = 3) -> None:
+                 rng: random.Random | None = None, command_timeout_s: float = 0.5, command_retries: int = 3) -> None:
         self.settings = settings
         self._endpoint = parse_connection(settings.connection)
         self._clock = clock
@@ -342,6 +346,9 @@ class PymavlinkLink:
         self._waiters.setdefault(key, []).append(future)
         return future
 
+    def _ack_timeout_s(self, attempt: int) -> float:
+        return self._command_timeout_s * 2.0 ** attempt
+
     async def _command(self, command: CommandLong) -> None:
         name = _name(MavCmd, command.command)
         for confirmation in range(self._command_retries):
@@ -349,7 +356,7 @@ class PymavlinkLink:
             self._send(mavlink.MAVLink_command_long_message(command.target_system, command.target_component,
                                                             command.command, confirmation, *command.params))
             try:
-                result = await asyncio.wait_for(future, self._command_timeout_s)
+                result = await asyncio.wait_for(future, self._ack_timeout_s(confirmation))
             except TimeoutError:
                 continue
             if result != MavResult.ACCEPTED:
@@ -358,12 +365,12 @@ class PymavlinkLink:
         raise AutopilotCommandError(f"{name}: no acknowledgement after {self._command_retries} tries")
 
     async def _set_param(self, param: ParamSet) -> None:
-        for _ in range(self._command_retries):
+        for attempt in range(self._command_retries):
             future = self._wait_for(("param", param.name))
             self._send(mavlink.MAVLink_param_set_message(param.target_system, param.target_component,
                                                          param.name.encode(), param.value, param.param_type))
             try:
-                value = await asyncio.wait_for(future, self._command_timeout_s)
+                value = await asyncio.wait_for(future, self._ack_timeout_s(attempt))
             except TimeoutError:
                 continue
             if not math.isclose(value, param.value, rel_tol=1e-6, abs_tol=1e-6):
@@ -372,7 +379,10 @@ class PymavlinkLink:
         raise AutopilotCommandError(f"{param.name}: no PARAM_VALUE after {self._command_retries} tries")
 
     async def _mode(self, mode: Mode, timeout_s: float = 3.0) -> None:
-        """Ask for `mode` and wait until the heartbeat shows it."""
+        """Ask for `mode` and wait until the heartbeat shows it; in it already, only claim it."""
+        if self._session.mode is mode:
+            self._session.expect_modes(frozenset({mode}), self._clock())
+            return
         try:
             await self._command(self._session.mode_command(mode, self._clock()))
             await self._until(lambda s: s.mode is mode, timeout_s, f"mode {mode.value} not reached")
@@ -391,6 +401,8 @@ class PymavlinkLink:
         table = self._require_table()
         if table.arm_mode is not None and self._session.mode is not table.arm_mode:
             await self._mode(table.arm_mode)
+        if self.status().armed:
+            return
         await self._command(self._session.arm_command())
         await self._until(lambda s: s.armed, 2.0, "not armed")
 

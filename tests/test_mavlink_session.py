@@ -219,6 +219,43 @@ def test_link_loss_withholds_setpoints_until_fresh_state():
     assert session.setpoint(VelocityCommand.stop(0.0), 110.1) is not None
 
 
+def test_any_frame_of_the_bound_autopilot_keeps_the_link_up():
+    session = connected(t_s=100.0)
+    for t in np.arange(100.0, 110.0, 0.05):                           # positions only, no heartbeat for 10 s
+        session.receive(1, 1, ORIGIN, t)
+        assert session.poll(t) is None
+    assert session.link_up
+    foreign = connected(t_s=100.0)
+    for t in np.arange(100.0, 104.0, 0.05):                            # another vehicle's frames do not count
+        foreign.receive(2, 1, ORIGIN, t)
+        foreign.receive(1, 191, ORIGIN, t)                             # nor another component of ours
+        if foreign.poll(t) is LinkEvent.LOST:
+            break
+    assert not foreign.link_up and t == pytest.approx(103.05, abs=0.06)
+    assert poll_until(session, 110.0, 114.0) == [LinkEvent.LOST]         # then silence: lost after 3 s
+    assert session.receive(1, 1, ORIGIN, 114.1).event is None and not session.link_up   # only a heartbeat raises it
+
+
+def test_30_percent_loss_does_not_flap_the_link():
+    """10 minutes of a PX4's traffic (heartbeat 1 Hz, position 30 Hz) through a link that drops 30 % of
+    the frames at random (seeded): judged by any frame, the link never drops; judged by the heartbeat
+    alone with the same timeout it would have."""
+    rng = random.Random(12)
+    settings = AutopilotSettings(heartbeat_timeout_s=2.0)
+    session, longest_heartbeat_gap_s, last_heartbeat_s, events = connected(settings, t_s=0.0), 0.0, 0.0, []
+    for tick in range(1, 600 * 30):
+        t = tick / 30.0
+        if tick % 30 == 0 and rng.random() >= 0.3:
+            session.receive(1, 1, hb(HOLD), t)
+            longest_heartbeat_gap_s, last_heartbeat_s = max(longest_heartbeat_gap_s, t - last_heartbeat_s), t
+        if rng.random() >= 0.3:
+            session.receive(1, 1, ORIGIN, t)
+        if tick % 3 == 0 and (event := session.poll(t)) is not None:
+            events.append((t, event))
+    assert events == [] and session.link_up
+    assert longest_heartbeat_gap_s > settings.heartbeat_timeout_s      # heartbeats alone: lost at least once
+
+
 def poll_until(session, t0_s: float, t1_s: float) -> list:
     return [event for t in np.arange(t0_s, t1_s, 0.1) if (event := session.poll(t)) is not None]
 
@@ -279,13 +316,29 @@ def test_foreign_mode_change_stops_commanding():
     assert session.setpoint(VelocityCommand.stop(0.0), 103.1) is not None
 
 
-def test_px4_failsafe_out_of_offboard_counts_as_foreign():
+def test_leaving_offboard_after_our_own_gap_is_reported_not_flagged():
     session = connected(armed=True)
     stream(session, 100.0, 101.5)
     session.mode_command(Mode.OFFBOARD, 101.5)
     session.receive(1, 1, hb(OFFBOARD, armed=True), 101.6)
+    assert session.status(101.6).offboard_left_after_gap_s is None
     session.receive(1, 1, hb(HOLD, armed=True), 104.0)                 # COM_OF_LOSS_T expired on the vehicle
-    assert session.status(104.0).mode_changed_externally
+    status = session.status(104.0)
+    assert not status.mode_changed_externally                          # our setpoints stopped at 101.45
+    assert status.offboard_left_after_gap_s == pytest.approx(104.0 - 101.45)
+    session.mode_command(Mode.OFFBOARD, 104.1)                         # the service takes it back
+    assert session.status(104.1).offboard_left_after_gap_s is None
+
+
+def test_leaving_offboard_while_we_stream_is_someone_elses_change():
+    session = connected(armed=True)
+    stream(session, 100.0, 101.5)
+    session.mode_command(Mode.OFFBOARD, 101.5)
+    session.receive(1, 1, hb(OFFBOARD, armed=True), 101.6)
+    stream(session, 101.5, 103.0)
+    session.receive(1, 1, hb(HOLD, armed=True), 103.0)                 # a ground station's Hold
+    status = session.status(103.0)
+    assert status.mode_changed_externally and status.offboard_left_after_gap_s == pytest.approx(0.05)
 
 
 def test_own_mode_sequences_are_not_foreign():

@@ -208,14 +208,14 @@ def test_stale_own_state_gives_zero_velocity():
     asyncio.run(main())
 
 
-def test_link_loss_stops_streaming_and_the_hold_it_left_is_kept_until_start():
+def test_link_loss_stops_streaming_and_without_retake_the_hold_is_kept_until_start():
     async def main():
-        async with Harness() as h:
+        async with Harness(config(retake_after_own_gap=False)) as h:
             await fly(h)
             ap = h.autopilot
             ap.drop_link()
             cut_t = h.clock.time()
-            await h.run(3.0 + 2 * TICK)   # heartbeat_timeout_s: the link counts as lost from here
+            await h.run(5.0 + 2 * TICK)   # heartbeat_timeout_s: the link counts as lost from here
             lost_t = h.clock.time()
             assert all(zero(c) for t, c in ap.sent if t > cut_t + 0.5 + TICK)  # stale position: zero
             await h.run(3.0)
@@ -223,7 +223,7 @@ def test_link_loss_stops_streaming_and_the_hold_it_left_is_kept_until_start():
             assert ap.heartbeat_times[-1] > lost_t + 2.0          # keeps announcing itself
             assert ap.vehicle_mode is Mode.HOLD                    # PX4's offboard-loss failsafe
             ap.restore_link()
-            await h.run(5.0)                 # a failsafe's hold and a pilot's look the same: not taken back
+            await h.run(5.0)                 # retake_after_own_gap = false: the failsafe's hold is kept
             assert ap.vehicle_mode is Mode.HOLD and not [t for t, _ in ap.sent if t > lost_t]
             assert h.telemetry[-1].health["external_control"] is True
             h.io.publish_request(Request.START)                     # the operator takes it back
@@ -234,6 +234,41 @@ def test_link_loss_stops_streaming_and_the_hold_it_left_is_kept_until_start():
             assert ap.modes_asked()[-1] == "offboard"
             await h.run(1.0)
             assert h.moving(h.clock.time() - 0.5)
+
+    asyncio.run(main())
+
+
+def test_failsafe_hold_after_our_own_gap_is_taken_back_once_the_link_is_healthy():
+    async def main():
+        async with Harness() as h:                          # retake_after_own_gap = true by default
+            await fly(h)
+            ap = h.autopilot
+            ap.drop_link()
+            await h.run(5.0 + 2 * TICK + 0.3)                 # lost, and a telemetry message has said so
+            lost_t = h.clock.time()
+            assert ap.vehicle_mode is Mode.HOLD and h.telemetry[-1].phase == "link_lost"
+            ap.restore_link()
+            back_t = h.clock.time()
+            await h.until(lambda: ap.vehicle_mode is Mode.OFFBOARD, timeout_s=10.0)
+            resumed = [(t, c) for t, c in ap.sent if t > lost_t]
+            assert resumed[0][0] >= back_t and all(zero(c) for t, c in resumed)   # pre-stream first
+            assert h.telemetry[-1].health["external_control"] is False
+            await h.run(1.0)
+            assert h.moving(h.clock.time() - 0.5)
+
+    asyncio.run(main())
+
+
+def test_a_pilots_hold_is_not_taken_back():
+    async def main():
+        async with Harness() as h:                          # even with retake_after_own_gap
+            await fly(h)
+            ap = h.autopilot
+            ap.set_mode_externally(Mode.HOLD)                 # while we stream
+            changed_t = h.clock.time()
+            await h.run(5.0)
+            assert not [t for t, _ in ap.sent if t > changed_t + TICK + 1e-6]
+            assert ap.vehicle_mode is Mode.HOLD and h.telemetry[-1].health["external_control"] is True
 
     asyncio.run(main())
 

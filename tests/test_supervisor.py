@@ -131,7 +131,7 @@ def test_stale_scan_or_state_or_missing_command_streams_zero_velocity_within_one
         assert d.tick().command is GO
 
 
-def test_link_loss_stops_the_stream_and_a_hold_found_afterwards_is_not_overridden():
+def test_link_loss_stops_the_stream_and_a_hold_not_known_as_our_gap_is_not_overridden():
     d = Drive(CONFIG)
     fly_to_navigating(d)
     d.vehicle.update(link_up=False, state_age_s=math.inf)
@@ -147,6 +147,42 @@ def test_link_loss_stops_the_stream_and_a_hold_found_afterwards_is_not_overridde
     d.tick(requests=(Request.START,))                            # the operator takes it back
     outs = d.run(1.5)
     assert d.phase is Phase.PRESTREAM and any(Action.START_OFFBOARD in o.actions for o in outs)
+
+
+def test_link_back_holding_after_our_own_gap_is_taken_back_unless_configured_not_to():
+    for retake, phase in ((True, Phase.PRESTREAM), (False, Phase.READY)):
+        d = Drive(configured(retake_after_own_gap=retake))
+        fly_to_navigating(d)
+        d.vehicle.update(link_up=False, state_age_s=math.inf)
+        d.run(6.0)
+        # PX4's COM_OF_LOSS_T failsafe held the vehicle: it left offboard 6 s after our last setpoint
+        d.vehicle.update(link_up=True, state_age_s=0.01, offboard=False, holding=True, mode="hold",
+                         offboard_left_after_gap_s=6.0)
+        outs = d.run(1.5)
+        assert d.phase is phase and d.state.external is not retake
+        asked = [o for o in outs if Action.START_OFFBOARD in o.actions]
+        assert (len(asked) == 1) is retake and all(o.command is None for o in outs) is not retake
+        if retake:
+            assert all(is_zero(o.command) for o in outs)                   # the pre-stream, then offboard
+
+
+def test_failsafe_hold_while_linked_after_our_gap_is_taken_back_a_pilots_change_never():
+    d = Drive(CONFIG)
+    fly_to_navigating(d)
+    d.vehicle.update(offboard=False, holding=True, mode="hold", offboard_left_after_gap_s=1.2)   # > COM_OF_LOSS_T
+    out = d.tick()
+    assert d.phase is Phase.PRESTREAM and not out.health.external_control
+    assert out.events == ("autopilot failsafe after our own setpoint gap: taking the vehicle back",)
+    for change in (dict(offboard_left_after_gap_s=0.6),                     # shorter than the autopilot's timeout
+                   dict(offboard_left_after_gap_s=None),                    # left while we streamed
+                   dict(offboard_left_after_gap_s=1.2, holding=False, mode="manual"),   # not the failsafe's hold
+                   dict(offboard_left_after_gap_s=1.2, external_mode_change=True)):     # the link saw someone
+        d = Drive(CONFIG)
+        fly_to_navigating(d)
+        d.vehicle.update({"offboard": False, "holding": True, "mode": "hold", **change})
+        outs = d.run(5.0)
+        assert d.phase is Phase.READY and d.state.external, change
+        assert all(o.command is None and not o.actions for o in outs), change
 
 
 def test_link_back_still_offboard_resumes_navigation():

@@ -188,12 +188,17 @@ class AutopilotSettings:
     flavour: Literal["auto", "px4", "ardupilot"] = param("auto", "autopilot type; auto = from its heartbeat")
     system_id: int = param(0, "vehicle system id; 0 = take it from the autopilot's heartbeat", ge=0, le=255)
     component_id: int = param(191, "this companion's component id (MAV_COMP_ID_ONBOARD_COMPUTER)", ge=1, le=255)
-    heartbeat_timeout_s: float = param(3.0, "autopilot heartbeat silence that counts as link loss, s", gt=0)
+    heartbeat_timeout_s: float = param(
+        5.0, "silence of every frame of the autopilot that counts as link loss (MAVLink: 4-5 missed 1 Hz heartbeats), s",
+        gt=0)
     offboard_prestream_s: float = param(1.2, "PX4: setpoints streamed before asking for OFFBOARD, s", ge=1.0)
     takeoff_altitude_m: float = param(2.0, "take-off height above home, m", gt=0)
     takeoff_tolerance_m: float = param(
         0.3, "take-off counts as done within this of the take-off height (estimators and autopilots differ), m", ge=0)
     reconnect_backoff_max_s: float = param(5.0, "upper bound of the reconnect backoff, s", gt=0)
+    offboard_loss_timeout_s: float = param(
+        1.0, "the autopilot's setpoint-loss timeout (PX4 COM_OF_LOSS_T): a vehicle that left offboard after a gap "
+        "of our setpoints this long left it by its failsafe (larger is the safe side), s", gt=0)
 
 
 @dataclass(frozen=True)
@@ -224,6 +229,9 @@ class ServiceSettings:
     takeoff_timeout_s: float = param(
         30.0, "take-off height not reached by then: stream from where it is (or retry on the ground), s", gt=0)
     retry_delay_s: float = param(3.0, "wait before retrying a refused arm, take-off or offboard request, s", gt=0)
+    retake_after_own_gap: bool = param(
+        True, "take the vehicle back (offboard again) when the autopilot's failsafe put it in hold after a gap in "
+        "our own setpoints, once the link is healthy; a pilot's or ground station's mode change is never overridden")
     detection_queue_frames: int = param(
         16, "detection frames buffered between ticks; beyond this the oldest are dropped and counted", ge=1, le=1024)
     log_interval_s: float = param(

@@ -72,7 +72,7 @@ def _inputs(status: AutopilotStatus, now_s: float, wall_s: float, scan: Scan | N
     return sv.Inputs(
         now_s=now_s, link_up=status.link_up, armed=status.armed, in_air=status.in_air,
         offboard=status.mode is Mode.OFFBOARD, holding=status.mode is Mode.HOLD, mode=status.mode.value,
-        external_mode_change=status.mode_changed_externally,
+        external_mode_change=status.mode_changed_externally, offboard_left_after_gap_s=status.offboard_left_after_gap_s,
         altitude_m=None if state is None else float(state.position_enu_m[2]), yaw_rad=yaw_rad,
         state_age_s=state_age_s(status),
         scan_age_s=math.inf if scan is None else wall_s - scan.t_s,

@@ -7,8 +7,9 @@ log events. No I/O and no clock: everything is in the arguments, so every failsa
 
     CONNECTING ─link+fresh state─▶ READY ─start─▶ ARMING ─armed─▶ TAKING_OFF ─height─▶ PRESTREAM
     PRESTREAM ─streamed ≥ prestream_s → ask offboard; autopilot reports offboard─▶ NAVIGATING
-    commanding phases ─heartbeat lost─▶ LINK_LOST ─link+fresh state─▶ NAVIGATING (still offboard) | READY
+    commanding phases ─link lost─▶ LINK_LOST ─link+fresh state─▶ NAVIGATING (still offboard) | READY
     commanding phases ─someone else changed the mode─▶ READY (external: no more commands until START)
+    NAVIGATING, LINK_LOST ─failsafe hold after our own setpoint gap (retake_after_own_gap)─▶ PRESTREAM
     any phase ─shutdown─▶ STOPPING (zero velocity, hold or land) ─outcome or deadline─▶ DONE
 """
 
@@ -84,6 +85,7 @@ class Inputs:
     requests: tuple[Request, ...] = ()
     outcomes: tuple[Outcome, ...] = ()
     shutdown: bool = False
+    offboard_left_after_gap_s: float | None = None  # our setpoint gap when the vehicle left offboard
 
 
 @dataclass(frozen=True)
@@ -160,6 +162,17 @@ class _Tick:
         return self.i.now_s - self.s.since_s > self.c.service.takeoff_timeout_s
 
     @property
+    def failsafe_after_own_gap(self) -> bool:
+        """The vehicle holds in the air after leaving offboard while our setpoints had been missing for
+        at least the autopilot's loss timeout: its setpoint-loss failsafe (PX4 COM_OF_LOSS_T →
+        COM_OBL_RC_ACT; without RC every choice but Land, Return, Terminate and Disarm ends in Hold),
+        not a pilot, left it there, and the config says whether to take it back. A pilot's or ground
+        station's change comes while we stream, or as another mode than Hold: never taken back."""
+        gap_s = self.i.offboard_left_after_gap_s
+        return (self.c.service.retake_after_own_gap and gap_s is not None
+                and gap_s >= self.c.autopilot.offboard_loss_timeout_s and self.i.holding and self.i.in_air)
+
+    @property
     def may_act(self) -> bool:
         return self.s.pending is None and self.i.now_s >= self.s.retry_at_s
 
@@ -205,8 +218,10 @@ RULES: tuple[_Rule, ...] = (
           None, Action.START_OFFBOARD, "asking for offboard", retry=True),
     _Rule(Phase.LINK_LOST, lambda t: t.i.link_up and t.state_fresh and t.i.offboard, Phase.NAVIGATING,
           event="link back, still offboard: navigating"),
-    # A hold found after the outage may be the autopilot's failsafe or a pilot's choice: nothing tells them
-    # apart, so the service does not take the vehicle back by itself (an operator START does).
+    _Rule(Phase.LINK_LOST, lambda t: t.i.link_up and t.state_fresh and t.failsafe_after_own_gap, Phase.PRESTREAM,
+          event="link back, autopilot holding after our own setpoint gap: taking the vehicle back"),
+    # Otherwise a hold found after the outage may be a pilot's choice: the service does not take the
+    # vehicle back by itself (an operator START does).
     _Rule(Phase.LINK_LOST, lambda t: t.i.link_up and t.state_fresh and t.i.in_air and t.i.holding, Phase.READY,
           event="link back, autopilot holding: not re-entering offboard until START", gives_up=True),
     _Rule(Phase.LINK_LOST, lambda t: t.i.link_up and t.state_fresh and not t.i.in_air, Phase.READY,
@@ -242,6 +257,9 @@ def _overrides(t: _Tick) -> tuple[SupervisorState, list[Action], list[str]] | No
             return _enter(s, Phase.DONE, i.now_s), [], ["autopilot link lost while stopping: exiting"]
         return None
     taken_over = i.external_mode_change and not s.seen_external_flag
+    if s.phase is Phase.NAVIGATING and not i.offboard and not taken_over and t.failsafe_after_own_gap:
+        return (_enter(s, Phase.PRESTREAM, i.now_s), [],
+                ["autopilot failsafe after our own setpoint gap: taking the vehicle back"])
     if s.phase in COMMANDING and (taken_over or (s.phase is Phase.NAVIGATING and not i.offboard)):
         ready = replace(_enter(s, Phase.READY, i.now_s), external=True, start_wanted=False)
         return ready, [], [f"mode changed to {i.mode} by someone else: not commanding until START"]
