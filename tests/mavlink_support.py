@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import asyncio
+import collections
 import concurrent.futures
 import contextlib
+import random
 import socket
 import threading
 import time
@@ -122,3 +124,68 @@ async def wait_until(predicate: Callable[[], bool], timeout_s: float, what: str,
             raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
         await asyncio.sleep(poll_s)
     return time.monotonic()
+
+
+class LossyRelay(asyncio.DatagramProtocol):
+    """A UDP relay between one vehicle and one client that drops a share `loss` of the datagrams in
+    each direction. Every (direction, heartbeat or not) stream draws from its own generator seeded from
+    `seed`, so which heartbeats are lost does not depend on how the other traffic interleaves.
+    `forwarded` and `dropped` count per direction ("up": vehicle → client); `heartbeat_times_s`
+    are the monotonic arrival times of the vehicle heartbeats it let through."""
+
+    def __init__(self, client: tuple[str, int], loss: float, seed: int) -> None:
+        self._client = client
+        self._vehicle: tuple[str, int] | None = None
+        self._loss = loss
+        self._rngs = {key: random.Random(f"{seed}/{key}") for key in
+                      (("up", True), ("up", False), ("down", True), ("down", False))}
+        self._transport: asyncio.DatagramTransport | None = None
+        self.forwarded: collections.Counter[str] = collections.Counter()
+        self.dropped: collections.Counter[str] = collections.Counter()
+        self.heartbeat_times_s: list[float] = []
+
+    @staticmethod
+    def drops(seed: int, loss: float, count: int) -> list[bool]:
+        """Whether each of the vehicle's first `count` heartbeats is dropped (the relay's own draws)."""
+        rng = random.Random(f"{seed}/{('up', True)}")
+        return [rng.random() < loss for _ in range(count)]
+
+    @property
+    def port(self) -> int:
+        assert self._transport is not None
+        return self._transport.get_extra_info("sockname")[1]
+
+    def connection_made(self, transport) -> None:
+        self._transport = transport
+
+    def error_received(self, exc) -> None:
+        pass   # nobody listening yet on one side: UDP says so, the relay does not care
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        up = addr != self._client
+        if up:
+            self._vehicle = addr
+        destination = self._client if up else self._vehicle
+        direction = "up" if up else "down"
+        # MAVLink 2 frame: magic 0xFD, message id in bytes 7-9 (HEARTBEAT is 0)
+        heartbeat = len(data) > 9 and data[0] == 0xFD and data[7:10] == b"\0\0\0"
+        if destination is None or self._transport is None:
+            return
+        if self._rngs[(direction, heartbeat)].random() < self._loss:
+            self.dropped[direction] += 1
+            return
+        self.forwarded[direction] += 1
+        if up and heartbeat:
+            self.heartbeat_times_s.append(time.monotonic())
+        self._transport.sendto(data, destination)
+
+
+@contextlib.asynccontextmanager
+async def lossy_relay(client_port: int, loss: float, seed: int):
+    """A `LossyRelay` on a free loopback port in the running loop, towards 127.0.0.1:`client_port`."""
+    transport, relay = await asyncio.get_running_loop().create_datagram_endpoint(
+        lambda: LossyRelay(("127.0.0.1", client_port), loss, seed), local_addr=("127.0.0.1", 0))
+    try:
+        yield relay
+    finally:
+        transport.close()
