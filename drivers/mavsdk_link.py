@@ -16,7 +16,8 @@ Link supervision and mode ownership are the same `AutopilotSession` as the pymav
 the autopilot's heartbeats (MavlinkDirect) and MAVSDK's telemetry. Differences: MAVSDK sends its own
 1 Hz heartbeat from its thread (it cannot be turned off), so `send_heartbeat` has nothing to add; it
 reconnects by itself, so there is no backoff loop here; it drops malformed packets and files other
-systems' traffic under other `System`s before we see them, so `packets_rejected` stays 0.
+systems' traffic under other `System`s before we see them, so `packets_rejected` stays 0. MAVLink 2
+signing is not supported (MAVSDK 4's Python API has none): a config with `signing_key_file` is refused.
 """
 
 from __future__ import annotations
@@ -70,6 +71,9 @@ class MavsdkLink:
     `system_id = 0` MAVSDK identifies itself as system 1 (it needs an id before it has heard anyone)."""
 
     def __init__(self, settings: AutopilotSettings, *, clock: Callable[[], float] = time.time) -> None:
+        if settings.signing_key_file:
+            raise ValueError("autopilot.signing_key_file: the mavsdk backend cannot sign MAVLink (MAVSDK 4's "
+                             "Python API has no signing); use backend = \"pymavlink\"")
         self.settings = settings
         self._url = mavsdk_url(parse_connection(settings.connection))
         self._clock = clock

@@ -44,6 +44,7 @@ from .mavlink_session import (
     parse_connection,
     reconnect_delay_s,
 )
+from .mavlink_signing import UNSIGNED_ALWAYS_ACCEPTED, TimestampStore, load_key, timestamp_path, wall_ticks
 from .mavlink_tables import MavCmd, MavResult, MsgId
 from .owned_tasks import OwnedTasks
 
@@ -163,6 +164,12 @@ class PymavlinkLink:
     confirmation field counting the retransmissions as the MAVLink command protocol asks; they raise
     `AutopilotCommandError` when refused. Every command is idempotent: arming an armed vehicle or asking
     for the mode it is in sends nothing, and a retransmission of an accepted command changes nothing.
+
+    With `signing_key_file` every outgoing frame is signed (MAVLink 2 signing, pymavlink's
+    `MAVLinkSigning`, link id = our component id) and every frame of the autopilot must be signed with
+    the same key: a wrongly signed one is dropped, an unsigned one too unless `signing_unsigned =
+    "accept"` (a radio's RADIO_STATUS and traffic reports always pass, as on PX4); each is counted in
+    `signature_rejects` and `packets_rejected`. The timestamp is saved every second and at exit.
     """
 
     def __init__(self, settings: AutopilotSettings, *, clock: Callable[[], float] = time.time,
@@ -175,6 +182,16 @@ class PymavlinkLink:
         self._command_retries = command_retries
         self._session = AutopilotSession(settings)
         self._mav = mavlink.MAVLink(self, settings.system_id or 1, settings.component_id)
+        self._key: bytes | None = None
+        self._timestamps: TimestampStore | None = None
+        self._stream_timestamps: dict = {}   # the autopilot's signing streams, kept across parser resets
+        self.signature_rejects = 0
+        if settings.signing_key_file:
+            self._key = load_key(settings.signing_key_file)
+            self._timestamps = TimestampStore(timestamp_path(settings.signing_key_file, settings.signing_timestamp_file))
+            signing = self._mav.signing
+            signing.secret_key, signing.sign_outgoing, signing.link_id = self._key, True, settings.component_id & 0xFF
+            signing.timestamp = self._timestamps.initial(time.time())
         self._parser = self._new_parser()
         self._transport: _Udp | _Serial | None = None
         self._waiters: dict[tuple, list[asyncio.Future]] = {}
@@ -201,6 +218,14 @@ class PymavlinkLink:
         assert self._stack is not None
         self._owned.cancel_all()
         await self._stack.aclose()
+        self._save_timestamp()
+
+    def _save_timestamp(self) -> None:
+        if self._timestamps is not None:
+            try:
+                self._timestamps.save(self._mav.signing.timestamp)
+            except OSError as error:   # a read-only disk must not stop the link; the next start says so
+                log.warning("signing timestamp not saved to %s: %s", self._timestamps.path, error.strerror)
 
     async def _open_transport(self) -> None:
         endpoint = self._endpoint
@@ -224,11 +249,16 @@ class PymavlinkLink:
             self._transport = None
 
     async def _supervise(self) -> None:
-        """Heartbeat supervision at 10 Hz; on loss (or a transport that never opened) re-open with backoff."""
+        """Link supervision at 10 Hz; on loss (or a transport that never opened) re-open with backoff. The
+        signing timestamp is saved once a second."""
+        ticks = 0
         while True:
+            ticks += 1
+            if ticks % 10 == 0:
+                self._save_timestamp()
             if self._session.poll(self._clock()) is LinkEvent.LOST:
                 self._link_up.clear()
-                log.warning("autopilot heartbeat lost for %.1f s: setpoints withheld, reconnecting",
+                log.warning("autopilot silent for %.1f s: setpoints withheld, reconnecting",
                             self.settings.heartbeat_timeout_s)
                 await self._reconnect()
             elif self._transport is None:
@@ -255,11 +285,17 @@ class PymavlinkLink:
 
     # -- bytes in ------------------------------------------------------------------------------------
 
-    @staticmethod
-    def _new_parser():
+    def _new_parser(self):
         parser = mavlink.MAVLink(None)
         parser.robust_parsing = True    # bad bytes become BAD_DATA messages instead of exceptions
+        if self._key is not None:
+            parser.signing.secret_key = self._key
+            parser.signing.stream_timestamps = self._stream_timestamps
+            parser.signing.allow_unsigned_callback = self._accept_unsigned
         return parser
+
+    def _accept_unsigned(self, _parser, message_id: int) -> bool:
+        return self.settings.signing_unsigned == "accept" or message_id in UNSIGNED_ALWAYS_ACCEPTED
 
     def _on_bytes(self, data: bytes, source) -> None:
         now_s = self._clock()
@@ -274,6 +310,8 @@ class PymavlinkLink:
             self._parser = self._new_parser()
         for msg in messages:
             if msg.get_type() == "BAD_DATA":
+                if "signature" in getattr(msg, "reason", ""):
+                    self.signature_rejects += 1
                 session.reject()
                 continue
             inbound = decode(msg, session.system_id, self.settings.component_id)
@@ -317,6 +355,8 @@ class PymavlinkLink:
 
     def _send(self, msg) -> None:
         self._mav.srcSystem = self._session.system_id or self.settings.system_id or 1
+        if self._key is not None:   # the signing clock follows the wall clock where it is ahead
+            self._mav.signing.timestamp = max(self._mav.signing.timestamp, wall_ticks(time.time()))
         self._mav.send(msg)
 
     def _boot_ms(self) -> int:

@@ -55,6 +55,8 @@ def _parser() -> argparse.ArgumentParser:
     sitl.add_argument("--seed", type=int, help="seed (default: the scenario's)")
     sitl.add_argument("--config", type=Path, help="onboard config every service starts from (default: built-in)")
     sitl.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4", help="emulated autopilot (default px4)")
+    sitl.add_argument("--mavlink-signing", action="store_true",
+                      help="MAVLink 2 signing: one key per vehicle, unsigned frames refused (docs/mavlink.md)")
 
     tune = commands.add_parser("tune", help="search the controller's config keys (Optuna TPE), validate the best")
     tune.add_argument("--scenario", required=True, nargs="+", type=Path, help="scenario TOML file(s) to tune on")
@@ -145,7 +147,7 @@ def cmd_sitl(args) -> int:
 
     config = load_config(args.config) if args.config else None
     return int(run_sitl(args.scenario, args.spawn, args.out, flavour=Flavour(args.flavour), config=config,
-                        seed=args.seed) or 0)
+                        seed=args.seed, mavlink_signing=args.mavlink_signing) or 0)
 
 
 def cmd_tune(args) -> int:

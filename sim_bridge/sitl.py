@@ -81,6 +81,7 @@ class _Run:
     stop_timeout_s: float
     sensor_rngs: list
     base_config: OnboardConfig | None
+    mavlink_signing: bool = False
     started_wall_s: float = dataclasses.field(default_factory=time.perf_counter)
     interrupted: str | None = None
     problems: list[str] = dataclasses.field(default_factory=list)
@@ -90,9 +91,11 @@ def run_sitl(scenario_path: str | Path, spawn: bool = False, out_dir: str | Path
              flavour: Flavour = Flavour.PX4, target_host: str = "127.0.0.1", target_port_base: int = 14540,
              bind_port_base: int = 14580, rate_hz: float = 50.0, zenoh_port: int = ZENOH_PORT,
              startup_timeout_s: float = STARTUP_TIMEOUT_S, stop_timeout_s: float = STOP_TIMEOUT_S,
-             config: OnboardConfig | None = None, seed: int | None = None) -> int:
+             config: OnboardConfig | None = None, seed: int | None = None, mavlink_signing: bool = False) -> int:
     """Run the full stack (see the module docstring); returns the exit code. `config` is the onboard
-    config every service starts from (default: the built-in one); `seed` overrides the scenario's."""
+    config every service starts from (default: the built-in one); `seed` overrides the scenario's.
+    `mavlink_signing`: one fresh key per vehicle (DIR/uavN.key, mode 600), provisioned in its emulator
+    by SETUP_SIGNING with signing required (PX4 MAV_SIGN_CFG = 2), and named in its service's config."""
     scenario, world, sensor_rngs = load_world(scenario_path, seed)
     n = scenario.swarm.count
     out = Path(out_dir if out_dir is not None else "out/sitl")
@@ -114,7 +117,7 @@ def run_sitl(scenario_path: str | Path, spawn: bool = False, out_dir: str | Path
         warm_up(config or OnboardConfig())
         print(f"sitl: pipeline kernels ready in {time.monotonic() - started:.1f} s", flush=True)
     run = _Run(scenario, world, ports, flavour, out, spawn, rate_hz, startup_timeout_s, stop_timeout_s,
-               sensor_rngs, config)
+               sensor_rngs, config, mavlink_signing)
     return asyncio.run(_main(run))
 
 
@@ -124,6 +127,28 @@ def _write_endpoints(run: _Run, vehicles: list[SitlVehicle], endpoints: list[End
          "vehicle_port": e.bind_port, "service_connection": run.ports.service_connection(v.instance),
          "zenoh": run.ports.zenoh_endpoint, "start_world_m": v.start_world_m}
         for v, e in zip(vehicles, endpoints)], indent=2) + "\n")
+
+
+def _provision_signing(run: _Run, emulators: list[VehicleEmulator], now_s: float) -> list[str]:
+    """A fresh key per vehicle, written for its service and given to its emulator as a ground station
+    would, with SETUP_SIGNING; unsigned frames are refused from then on."""
+    import secrets
+
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    from drivers.mavlink_signing import now_ticks, write_key
+
+    paths = []
+    for emulator in emulators:
+        key, path = secrets.token_bytes(32), run.out / f"{uav_name(emulator.system_id - 1)}.key"
+        write_key(path, key)
+        if run.flavour is Flavour.PX4:
+            emulator.parameters.set("MAV_SIGN_CFG", 2)
+        emulator.handle(mavlink.MAVLink_setup_signing_message(emulator.system_id, emulator.component_id, key,
+                                                              now_ticks()), now_s)
+        paths.append(str(path.resolve()))
+    print(f"sitl: MAVLink signing on, one key per vehicle ({run.out}/uavN.key)", flush=True)
+    return paths
 
 
 async def _main(run: _Run) -> int:
@@ -140,7 +165,9 @@ async def _main(run: _Run) -> int:
     endpoints = [sitl_endpoint(v.instance, target_host=ports.host, target_port_base=ports.target_base,
                                bind_port_base=ports.bind_base) for v in vehicles]
     _write_endpoints(run, vehicles, endpoints)
-    config_paths = write_service_configs(scenario, world, ports, run.out, base=run.base_config, flavour=run.flavour)
+    key_files = _provision_signing(run, emulators, now_s) if run.mavlink_signing else None
+    config_paths = write_service_configs(scenario, world, ports, run.out, base=run.base_config, flavour=run.flavour,
+                                         signing_key_files=key_files)
     takeoff_m = scenario.planner_settings(run.base_config.planner if run.base_config else None).altitude_m
     tolerance_m = (run.base_config or OnboardConfig()).autopilot.takeoff_tolerance_m
     episode = Episode(n, world.goal_m, scenario.arrival_radius_m, scenario.run.timeout_s, takeoff_m,

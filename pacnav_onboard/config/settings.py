@@ -196,6 +196,13 @@ class AutopilotSettings:
     takeoff_tolerance_m: float = param(
         0.3, "take-off counts as done within this of the take-off height (estimators and autopilots differ), m", ge=0)
     reconnect_backoff_max_s: float = param(5.0, "upper bound of the reconnect backoff, s", gt=0)
+    signing_key_file: str = param(
+        "", "MAVLink 2 signing: file with the 32-byte key shared with the autopilot (mode 600); empty = no signing")
+    signing_timestamp_file: str = param(
+        "", "where the signing timestamp is kept across restarts (writable); empty = <signing_key_file>.timestamp")
+    signing_unsigned: Literal["reject", "accept"] = param(
+        "reject", "with signing on, what to do with unsigned frames of the autopilot (wrongly signed ones are always "
+        "dropped); every one is counted")
     offboard_loss_timeout_s: float = param(
         1.0, "the autopilot's setpoint-loss timeout (PX4 COM_OF_LOSS_T): a vehicle that left offboard after a gap "
         "of our setpoints this long left it by its failsafe (larger is the safe side), s", gt=0)

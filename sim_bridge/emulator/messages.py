@@ -236,6 +236,16 @@ def _on_mission_clear_all(v: VehicleEmulator, msg, now_s: float) -> list:
     return [_mission_ack(msg, MissionResult.ACCEPTED)] if _for_me(v, msg) else []
 
 
+def _on_setup_signing(v: VehicleEmulator, msg, now_s: float) -> list:
+    """PX4 mavlink_sign_control.cpp `check_for_signing`: the key and initial timestamp are stored and
+    used from the next frame on; no answer. Once signing is required, an unsigned SETUP_SIGNING never
+    gets here (the parser drops it), so only the key holder can change the key."""
+    if not _for_me(v, msg):
+        return []
+    v.setup_signing(bytes(msg.secret_key), msg.initial_timestamp, now_s)
+    return []
+
+
 def _on_timesync(v: VehicleEmulator, msg, now_s: float) -> list:
     if msg.tc1 != 0:
         return []       # an answer to someone else's request
@@ -259,6 +269,7 @@ _HANDLERS: Mapping[str, Callable] = {
     "MISSION_REQUEST_LIST": _on_mission_request_list,
     "MISSION_COUNT": _on_mission_count,
     "MISSION_CLEAR_ALL": _on_mission_clear_all,
+    "SETUP_SIGNING": _on_setup_signing,
     "TIMESYNC": _on_timesync,
     "PING": _on_ping,
 }

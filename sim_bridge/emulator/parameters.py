@@ -33,6 +33,7 @@ PX4_PARAMETERS: Mapping[str, tuple[float, ParamType]] = {
     "NAV_RCL_ACT": (2, ParamType.INT32),
     "COM_RCL_EXCEPT": (4, ParamType.INT32),       # bit 2: no RC-loss failsafe in offboard
     "SYS_AUTOSTART": (4001, ParamType.INT32),
+    "MAV_SIGN_CFG": (0, ParamType.INT32),         # signing: 0 optional, 1 required but on USB, 2 always required
 }
 ARDUPILOT_PARAMETERS: Mapping[str, tuple[float, ParamType]] = {
     "SYSID_THISMAV": (1, ParamType.INT16),

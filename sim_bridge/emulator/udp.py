@@ -68,6 +68,7 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
         pass   # ICMP port-unreachable while nobody listens on the target yet: normal for UDP
 
     def datagram_received(self, data: bytes, addr) -> None:
+        self.emulator.configure_parser(self._parser)
         try:
             messages = self._parser.parse_buffer(data) or []
         except mavlink.MAVError:
@@ -80,7 +81,9 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
         now_s = self._clock()
         self._peers[addr] = now_s
         for msg in messages:
-            if msg.get_type() != "BAD_DATA":
+            if msg.get_type() == "BAD_DATA":
+                self.emulator.reject(msg)
+            else:
                 self.send(self.emulator.handle(msg, now_s))
 
     def send(self, messages: Sequence) -> None:

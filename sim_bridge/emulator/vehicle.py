@@ -20,6 +20,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from drivers.autopilot import Flavour, Mode
+from drivers.mavlink_signing import UNSIGNED_ALWAYS_ACCEPTED
 from drivers.mavlink_tables import FLAVOURS, LandedState, MavComponent, MavResult
 
 from ..scenario import DynamicsSpec
@@ -51,6 +52,7 @@ class EmulatorSnapshot:
     last_setpoint_s: float
     mode_commands_received: int
     events: tuple[tuple[float, str], ...]
+    frames_rejected: Mapping[str, int]      # by reason: "unsigned", "bad signature", "malformed"
 
 
 class VehicleEmulator:
@@ -80,6 +82,9 @@ class VehicleEmulator:
         self._last_control_s = now_s
         self.setpoints_received = 0
         self.mode_commands_received = 0
+        self.signing_key: bytes | None = None          # provisioned by SETUP_SIGNING
+        self._stream_timestamps: dict = {}             # the signing streams heard, across parser resets
+        self.frames_rejected: collections.Counter[str] = collections.Counter()
         self.events: collections.deque[tuple[float, str]] = collections.deque(maxlen=200)
         self._statustexts: list = []       # STATUSTEXT the rules announced, sent with the next telemetry
 
@@ -97,8 +102,44 @@ class VehicleEmulator:
     def landed_state(self) -> LandedState:
         return rules.landed_state(self.rules)
 
+    # -- MAVLink 2 signing, as PX4's mavlink_sign_control.cpp (ArduPilot's GCS_Signing.cpp alike) ------
+
+    def setup_signing(self, key: bytes, initial_timestamp: int, now_s: float) -> None:
+        """SETUP_SIGNING: a key (all zeros with timestamp 0 switches signing off). From then on outgoing
+        frames are signed, and unsigned ones are refused where `signing_required`."""
+        enabled = initial_timestamp != 0 or any(key)
+        self.signing_key = bytes(key) if enabled else None
+        signing = self._mav.signing
+        signing.secret_key, signing.sign_outgoing = self.signing_key, enabled
+        signing.timestamp, signing.link_id = int(initial_timestamp), 0
+        self.events.append((now_s, "signing on" if enabled else "signing off"))
+
+    def signing_required(self) -> bool:
+        """PX4: MAV_SIGN_CFG 1 (all but USB, and this vehicle has none) or 2; ArduPilot: whenever a key
+        is set (GCS_Signing.cpp lets unsigned frames in over USB only)."""
+        return self.signing_key is not None and (self.flavour is Flavour.ARDUPILOT or self.param("MAV_SIGN_CFG") != 0)
+
+    def _accept_unsigned(self, _parser, message_id: int) -> bool:
+        return not self.signing_required() or message_id in UNSIGNED_ALWAYS_ACCEPTED
+
+    def configure_parser(self, parser) -> None:
+        """Give a pymavlink parser this vehicle's signing checks (before each datagram)."""
+        signing = parser.signing
+        signing.secret_key = self.signing_key
+        signing.stream_timestamps = self._stream_timestamps
+        signing.allow_unsigned_callback = self._accept_unsigned
+        signing.timestamp = max(signing.timestamp, self._mav.signing.timestamp)
+
+    def reject(self, bad) -> None:
+        """Count a frame pymavlink could not accept (its BAD_DATA), by why."""
+        if "signature" in bad.reason:
+            signed = len(bad.data) > 2 and bad.data[0] == 0xFD and bad.data[2] & 0x01   # MAVLINK_IFLAG_SIGNED
+            self.frames_rejected["bad signature" if signed else "unsigned"] += 1
+        else:
+            self.frames_rejected["malformed"] += 1
+
     def encode(self, msg) -> bytes:
-        """Frame one outgoing message (MAVLink 2, this vehicle's ids and sequence)."""
+        """Frame one outgoing message (MAVLink 2, this vehicle's ids and sequence; signed once provisioned)."""
         buf = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
         return bytes(buf)
@@ -247,4 +288,5 @@ class VehicleEmulator:
         position = self.state.local_position_enu_m()
         return EmulatorSnapshot(now_s, self.mode, self.rules.custom_mode, self.armed, self.landed_state(), position,
                                 self.state.velocity_world_m_s.copy(), self.state.yaw_rad, self.setpoints_received,
-                                self.rules.last_setpoint_s, self.mode_commands_received, tuple(self.events))
+                                self.rules.last_setpoint_s, self.mode_commands_received, tuple(self.events),
+                                dict(self.frames_rejected))
