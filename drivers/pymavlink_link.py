@@ -162,7 +162,8 @@ class PymavlinkLink:
     times, waiting `command_timeout_s` for the first acknowledgement and twice as long for each retry
     (a lossy radio gets time, a dead one is given up within the service's action timeout), with the
     confirmation field counting the retransmissions as the MAVLink command protocol asks; they raise
-    `AutopilotCommandError` when refused. Every command is idempotent: arming an armed vehicle or asking
+    `AutopilotCommandError` when refused (the waits are capped at `command_wait_max_s`, so that the
+    default four tries end within the service's action timeout). Every command is idempotent: arming an armed vehicle or asking
     for the mode it is in sends nothing, and a retransmission of an accepted command changes nothing.
 
     With `signing_key_file` every outgoing frame is signed (MAVLink 2 signing, pymavlink's
@@ -173,13 +174,15 @@ class PymavlinkLink:
     """
 
     def __init__(self, settings: AutopilotSettings, *, clock: Callable[[], float] = time.time,
-                 rng: random.Random | None = None, command_timeout_s: float = 0.5, command_retries: int = 3) -> None:
+                 rng: random.Random | None = None, command_timeout_s: float = 0.5, command_retries: int = 4,
+                 command_wait_max_s: float = 1.0) -> None:
         self.settings = settings
         self._endpoint = parse_connection(settings.connection)
         self._clock = clock
         self._rng = rng or random.Random()
         self._command_timeout_s = command_timeout_s
         self._command_retries = command_retries
+        self._command_wait_max_s = command_wait_max_s
         self._session = AutopilotSession(settings)
         self._mav = mavlink.MAVLink(self, settings.system_id or 1, settings.component_id)
         self._key: bytes | None = None
@@ -387,7 +390,7 @@ class PymavlinkLink:
         return future
 
     def _ack_timeout_s(self, attempt: int) -> float:
-        return self._command_timeout_s * 2.0 ** attempt
+        return min(self._command_timeout_s * 2.0 ** attempt, self._command_wait_max_s)
 
     async def _command(self, command: CommandLong) -> None:
         name = _name(MavCmd, command.command)
@@ -444,7 +447,7 @@ class PymavlinkLink:
         if self.status().armed:
             return
         await self._command(self._session.arm_command())
-        await self._until(lambda s: s.armed, 2.0, "not armed")
+        await self._until(lambda s: s.armed, 3.0, "not armed")
 
     async def takeoff(self, altitude_m: float) -> None:
         table = self._require_table()

@@ -25,20 +25,22 @@ pytestmark = pytest.mark.timeout(90)
 
 LOSS = 0.3
 SEED = 3
-TIMEOUT_S = 1.5                 # shorter than the default, so that one lost heartbeat would already count
+HEARTBEAT_S = 0.5
+TIMEOUT_S = 0.9                 # shorter than the default, so that one lost heartbeat would already count
+RETRIES = 12                    # through 30 % loss each way a command and its answer pass together half the time
 
 
 def test_30_percent_loss_each_way_neither_flaps_the_link_nor_defeats_the_commands():
     # the relay's draws for the vehicle's heartbeats: some are lost early, so heartbeat-only liveness
-    # (1 Hz, 1.5 s timeout) would have dropped the link within the first seconds
+    # (2 Hz, 0.9 s timeout) would have dropped the link within the first seconds
     assert any(LossyRelay.drops(SEED, LOSS, 6))
 
     async def main():
         link_port = free_udp_port()
         async with lossy_relay(link_port, LOSS, SEED) as relay:
-            with emulator_thread(Flavour.PX4, relay.port, intervals_s={MsgId.HEARTBEAT: 1.0}) as thread:
+            with emulator_thread(Flavour.PX4, relay.port, intervals_s={MsgId.HEARTBEAT: HEARTBEAT_S}) as thread:
                 settings = AutopilotSettings(connection=f"udpin:127.0.0.1:{link_port}", heartbeat_timeout_s=TIMEOUT_S)
-                async with PymavlinkLink(settings, rng=random.Random(1)) as link:
+                async with PymavlinkLink(settings, rng=random.Random(1), command_retries=RETRIES) as link:
                     await wait_until(lambda: link.status().link_up and link.status().state is not None, 10.0,
                                      "the link")
                     downs: list[float] = []
