@@ -13,6 +13,7 @@ the same session state on every message.
 
 from __future__ import annotations
 
+import collections
 import enum
 import math
 import random
@@ -207,6 +208,8 @@ class AutopilotSession:
         self.system_id = settings.system_id
         self.component_id = 0
         self.packets_rejected = 0
+        self.rejected_by_reason: collections.Counter[str] = collections.Counter()
+        self.ignored = 0                     # frames of our vehicle's other components (camera, gimbal…)
         self._link_up = False
         self._last_heard_s = -math.inf     # last valid frame of the bound autopilot
         self._left_offboard_gap_s: float | None = None
@@ -231,15 +234,16 @@ class AutopilotSession:
                 system_id, component_id, message):
             return Received(True, self._on_heartbeat(message, now_s))
         if self.system_id and system_id != self.system_id:
-            self.packets_rejected += 1       # another vehicle's (or a ground station's) traffic
+            self.reject("foreign_system")    # another vehicle's (or a ground station's) traffic
             return Received(False)
         if not self.component_id or component_id != self.component_id:
-            return Received(False)           # other components of our vehicle, or no autopilot yet
+            self.ignored += 1                # other components of our vehicle, or no autopilot yet
+            return Received(False)
         if self._link_up:
             self._last_heard_s = now_s       # any valid frame of the autopilot proves the link alive
         if isinstance(message, LocalPositionNed):
             if not np.all(np.isfinite(message.position_ned_m + message.velocity_ned_m_s)):
-                self.packets_rejected += 1
+                self.reject("non_finite")
                 return Received(False)
             self._on_position(message, now_s)
         elif isinstance(message, AttitudeNed):
@@ -248,9 +252,11 @@ class AutopilotSession:
             self._landed_state = message.landed_state
         return Received(not isinstance(message, Heartbeat))
 
-    def reject(self) -> None:
-        """Count a packet that could not be parsed (bad CRC, bad framing, truncated)."""
+    def reject(self, reason: str = "malformed") -> None:
+        """Count a packet dropped: `malformed` (bad CRC, bad framing), `truncated`, `signature`,
+        `foreign_system`, `non_finite`."""
         self.packets_rejected += 1
+        self.rejected_by_reason[reason] += 1
 
     def poll(self, now_s: float) -> LinkEvent | None:
         """Supervise the link; returns LOST once when the autopilot has been silent for the timeout.

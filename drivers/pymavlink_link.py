@@ -309,13 +309,13 @@ class PymavlinkLink:
             messages = []
             session.reject()
         if self._endpoint.kind != "serial" and self._parser.buf_len():
-            session.reject()                      # a truncated frame: UDP frames never continue
+            session.reject("truncated")           # a truncated frame: UDP frames never continue
             self._parser = self._new_parser()
         for msg in messages:
             if msg.get_type() == "BAD_DATA":
-                if "signature" in getattr(msg, "reason", ""):
-                    self.signature_rejects += 1
-                session.reject()
+                signature = "signature" in getattr(msg, "reason", "")
+                self.signature_rejects += signature
+                session.reject("signature" if signature else "malformed")
                 continue
             inbound = decode(msg, session.system_id, self.settings.component_id)
             received = session.receive(msg.get_srcSystem(), msg.get_srcComponent(), inbound, now_s)
