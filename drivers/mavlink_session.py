@@ -213,6 +213,7 @@ class AutopilotSession:
         self._link_up = False
         self._last_heard_s = -math.inf     # last valid frame of the bound autopilot
         self._left_offboard_gap_s: float | None = None
+        self._longest_gap_s = 0.0            # between our setpoints since the vehicle was last seen offboard
         self._armed = False
         self._mode = Mode.UNKNOWN
         self._landed_state: int | None = None
@@ -293,9 +294,11 @@ class AutopilotSession:
         previous = self._mode
         self._mode = self.table.mode_of(hb.custom_mode) if hb.base_mode & ModeFlag.CUSTOM_MODE_ENABLED else Mode.OTHER
         if self._mode is Mode.OFFBOARD:
-            self._left_offboard_gap_s = None
+            self._left_offboard_gap_s, self._longest_gap_s = None, 0.0
         elif previous is Mode.OFFBOARD:
-            self._left_offboard_gap_s = now_s - self._last_setpoint_s
+            # the longest gap since it was last seen offboard: the stream may have resumed before the
+            # heartbeat that shows the change got through (a backlog read after a stall, a lost heartbeat)
+            self._left_offboard_gap_s = max(self._longest_gap_s, now_s - self._last_setpoint_s)
         self._supervise_mode(now_s)
         if not self._link_up:
             self._link_up = True
@@ -369,6 +372,8 @@ class AutopilotSession:
             return None                      # ArduPilot stops on non-finite values; never send them
         if now_s - self._last_setpoint_s > self._stream_gap_s:
             self._stream_start_s = now_s
+        if self._last_setpoint_s > -math.inf:
+            self._longest_gap_s = max(self._longest_gap_s, now_s - self._last_setpoint_s)
         self._last_setpoint_s = now_s
         return PositionTargetLocalNed(
             self.system_id, self.component_id, MavFrame.LOCAL_NED, self.table.velocity_type_mask,

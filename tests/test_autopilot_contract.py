@@ -238,7 +238,9 @@ def test_stalled_loop_falls_back_to_hold(name):
             assert failsafes[0] < stall_end_s
             assert h.vehicle_mode() is Mode.HOLD
             await wait_until(lambda: h.link.status().mode is Mode.HOLD, 2.0, "the link to see Hold")
-            assert h.link.status().mode_changed_externally                 # not ours: stop commanding
+            status = h.link.status()                                        # our own gap: reported, not
+            assert not status.mode_changed_externally                      # taken for a pilot's change
+            assert status.offboard_left_after_gap_s >= COM_OF_LOSS_T_S
     run(scenario())
 
 

@@ -330,6 +330,17 @@ def test_leaving_offboard_after_our_own_gap_is_reported_not_flagged():
     assert session.status(104.1).offboard_left_after_gap_s is None
 
 
+def test_a_gap_ended_before_the_heartbeat_showing_the_change_still_counts():
+    session = connected(armed=True)
+    stream(session, 100.0, 101.5)
+    session.mode_command(Mode.OFFBOARD, 101.5)
+    session.receive(1, 1, hb(OFFBOARD, armed=True), 101.6)
+    stream(session, 103.0, 103.2)                                      # 1.5 s without setpoints, then back
+    session.receive(1, 1, hb(HOLD, armed=True), 103.2)                 # the heartbeat arrives only now
+    status = session.status(103.2)
+    assert not status.mode_changed_externally and status.offboard_left_after_gap_s == pytest.approx(1.55)
+
+
 def test_leaving_offboard_while_we_stream_is_someone_elses_change():
     session = connected(armed=True)
     stream(session, 100.0, 101.5)
