@@ -6,7 +6,6 @@ commands still arm, take off and enter offboard."""
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import random
 import time
 

@@ -13,7 +13,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from drivers.autopilot import Flavour, Mode
+from drivers.autopilot import Flavour
 from drivers.mavlink_signing import (
     KEY_BYTES, SIGNING_EPOCH_S, TICKS_PER_S, SigningError, TimestampStore, load_key, wall_ticks, write_key,
 )
