@@ -144,3 +144,21 @@ def test_the_link_refuses_an_unsigned_autopilot_unless_told_to_accept(tmp_path, 
 def test_the_mavsdk_backend_refuses_a_signing_config(tmp_path):
     with pytest.raises(ValueError, match="cannot sign"):
         MavsdkLink(AutopilotSettings(backend="mavsdk", signing_key_file=str(tmp_path / "k")))
+
+
+def test_check_config_and_the_service_refuse_an_unusable_key_in_one_line(tmp_path, capsys):
+    from pacnav_onboard.service.cli import main
+
+    key_file, config_file = tmp_path / "uav1.key", tmp_path / "uav1.toml"
+    write_key(key_file, KEY)
+    config_file.write_text(f'[autopilot]\nsigning_key_file = "{key_file}"\n')
+    assert main(["check-config", str(config_file)]) == 0
+    capsys.readouterr()
+    os.chmod(key_file, 0o640)
+    for argv in (["check-config", str(config_file)], ["--config", str(config_file)]):
+        assert main(argv) == 2                                      # before any work: no warm-up, no link
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "mode 0640" in err and "chmod 600" in err and KEY.hex() not in err
+    os.chmod(key_file, 0o600)
+    config_file.write_text(f'[autopilot]\nbackend = "mavsdk"\nsigning_key_file = "{key_file}"\n')
+    assert main(["check-config", str(config_file)]) == 2 and "cannot sign" in capsys.readouterr().err
