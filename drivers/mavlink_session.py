@@ -174,6 +174,10 @@ def reconnect_delay_s(attempt: int, max_s: float, rng: random.Random) -> float:
     return min(max_s, 0.5 * 2.0 ** max(attempt, 0)) * rng.uniform(0.5, 1.0)
 
 
+#: a failsafe's mode change is seen at most this long after our setpoint gap ended (heartbeats at 1 Hz,
+#: two of them lost); a gap further back did not cause it
+GAP_SEEN_WITHIN_S = 3.0
+
 # ---------------------------------------------------------------------------------------------------
 
 
@@ -213,7 +217,7 @@ class AutopilotSession:
         self._link_up = False
         self._last_heard_s = -math.inf     # last valid frame of the bound autopilot
         self._left_offboard_gap_s: float | None = None
-        self._longest_gap_s = 0.0            # between our setpoints since the vehicle was last seen offboard
+        self._gaps: collections.deque[tuple[float, float]] = collections.deque(maxlen=8)   # (end, length)
         self._armed = False
         self._mode = Mode.UNKNOWN
         self._landed_state: int | None = None
@@ -294,11 +298,9 @@ class AutopilotSession:
         previous = self._mode
         self._mode = self.table.mode_of(hb.custom_mode) if hb.base_mode & ModeFlag.CUSTOM_MODE_ENABLED else Mode.OTHER
         if self._mode is Mode.OFFBOARD:
-            self._left_offboard_gap_s, self._longest_gap_s = None, 0.0
+            self._left_offboard_gap_s = None
         elif previous is Mode.OFFBOARD:
-            # the longest gap since it was last seen offboard: the stream may have resumed before the
-            # heartbeat that shows the change got through (a backlog read after a stall, a lost heartbeat)
-            self._left_offboard_gap_s = max(self._longest_gap_s, now_s - self._last_setpoint_s)
+            self._left_offboard_gap_s = self._recent_gap_s(now_s)
         self._supervise_mode(now_s)
         if not self._link_up:
             self._link_up = True
@@ -321,6 +323,13 @@ class AutopilotSession:
             # supervisor judges (the autopilot's setpoint-loss failsafe is the likely cause)
             self._external = not self._own_gap()
             self._expected = None
+
+    def _recent_gap_s(self, now_s: float) -> float:
+        """The longest gap in our setpoints that is still going on or ended within `GAP_SEEN_WITHIN_S`:
+        the heartbeat that shows a failsafe's mode change may come after our stream resumed (a lost
+        heartbeat, or a backlog read after our own loop stalled, its older heartbeats still offboard)."""
+        ended = [length for end_s, length in self._gaps if now_s - end_s <= GAP_SEEN_WITHIN_S]
+        return max([now_s - self._last_setpoint_s, *ended])
 
     def _own_gap(self) -> bool:
         gap_s = self._left_offboard_gap_s
@@ -372,8 +381,8 @@ class AutopilotSession:
             return None                      # ArduPilot stops on non-finite values; never send them
         if now_s - self._last_setpoint_s > self._stream_gap_s:
             self._stream_start_s = now_s
-        if self._last_setpoint_s > -math.inf:
-            self._longest_gap_s = max(self._longest_gap_s, now_s - self._last_setpoint_s)
+        if now_s - self._last_setpoint_s > self._stream_gap_s and self._last_setpoint_s > -math.inf:
+            self._gaps.append((now_s, now_s - self._last_setpoint_s))
         self._last_setpoint_s = now_s
         return PositionTargetLocalNed(
             self.system_id, self.component_id, MavFrame.LOCAL_NED, self.table.velocity_type_mask,

@@ -339,6 +339,14 @@ def test_a_gap_ended_before_the_heartbeat_showing_the_change_still_counts():
     session.receive(1, 1, hb(HOLD, armed=True), 103.2)                 # the heartbeat arrives only now
     status = session.status(103.2)
     assert not status.mode_changed_externally and status.offboard_left_after_gap_s == pytest.approx(1.55)
+    later = connected(armed=True)                                      # the same gap, 5 s before the change
+    stream(later, 100.0, 101.5)
+    later.mode_command(Mode.OFFBOARD, 101.5)
+    later.receive(1, 1, hb(OFFBOARD, armed=True), 101.6)
+    stream(later, 103.0, 108.0)
+    later.receive(1, 1, hb(OFFBOARD, armed=True), 107.9)
+    later.receive(1, 1, hb(HOLD, armed=True), 108.0)                   # a ground station's Hold
+    assert later.status(108.0).mode_changed_externally
 
 
 def test_leaving_offboard_while_we_stream_is_someone_elses_change():
