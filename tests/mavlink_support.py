@@ -12,8 +12,12 @@ import threading
 import time
 from typing import Callable, Iterator, Sequence
 
+import numpy as np
+
 from drivers.autopilot import Flavour
 from drivers.mavlink_tables import MsgId
+from sim_bridge.scenario import DynamicsSpec
+from sim_bridge.vehicles import initial_state, step
 from sim_bridge.emulator.udp import EmulatorServer, EndpointConfig, VehicleEndpoint
 from sim_bridge.emulator.vehicle import EmulatorSnapshot, VehicleEmulator
 
@@ -62,6 +66,9 @@ class EmulatorThread:
             self._ready.set()
 
     def __enter__(self) -> EmulatorThread:
+        # load (or compile) the vehicle model's kernel before serving: a first tick that compiles for
+        # seconds would look like a silent autopilot to the client under test
+        step(initial_state((0.0, 0.0, 0.0)), np.zeros(3), None, 0.02, DynamicsSpec())
         self._thread.start()
         self._ready.wait(10.0)
         if self._error is not None:
