@@ -13,6 +13,7 @@ the same session state on every message.
 
 from __future__ import annotations
 
+import collections
 import enum
 import math
 import random
@@ -173,6 +174,10 @@ def reconnect_delay_s(attempt: int, max_s: float, rng: random.Random) -> float:
     return min(max_s, 0.5 * 2.0 ** max(attempt, 0)) * rng.uniform(0.5, 1.0)
 
 
+#: a failsafe's mode change is seen at most this long after our setpoint gap ended (heartbeats at 1 Hz,
+#: two of them lost); a gap further back did not cause it
+GAP_SEEN_WITHIN_S = 3.0
+
 # ---------------------------------------------------------------------------------------------------
 
 
@@ -180,14 +185,18 @@ class AutopilotSession:
     """State of one companion↔autopilot link.
 
     Link supervision: the link is up from the first autopilot heartbeat until `heartbeat_timeout_s`
-    passes without one (`poll`). On loss the state stops counting as fresh and every mode expectation
-    is dropped: setpoints are withheld until a new local position arrives after the link is back, and
-    offboard is never re-entered by the session itself.
+    passes without any valid frame of the bound autopilot (`poll`): its position and attitude arrive at
+    20-50 Hz, so a lossy radio that drops heartbeats now and then does not flap the link, while a
+    silent autopilot is still found out after the timeout. On loss the state stops counting as fresh
+    and every mode expectation is dropped: setpoints are withheld until a new local position arrives
+    after the link is back, and offboard is never re-entered by the session itself.
 
     Mode ownership: each mode request records the modes that may follow it (its flavour's table). A
     heartbeat showing another mode while armed means someone else (pilot, ground station, an autopilot
     failsafe) took over: `mode_changed_externally` is set and setpoints are withheld until the service
-    asks for a mode again.
+    asks for a mode again. Leaving OFFBOARD while our own setpoints had been missing for the autopilot's
+    loss timeout (`offboard_loss_timeout_s`) is told apart: the gap is reported (`offboard_left_after_gap_s`) and the flag is
+    not set, so the supervisor decides whether to take the vehicle back (docs/mavlink.md).
     """
 
     def __init__(self, settings: AutopilotSettings, *, state_max_age_s: float = 1.0,
@@ -203,8 +212,12 @@ class AutopilotSession:
         self.system_id = settings.system_id
         self.component_id = 0
         self.packets_rejected = 0
+        self.rejected_by_reason: collections.Counter[str] = collections.Counter()
+        self.ignored = 0                     # frames of our vehicle's other components (camera, gimbal…)
         self._link_up = False
-        self._last_heartbeat_s = -math.inf
+        self._last_heard_s = -math.inf     # last valid frame of the bound autopilot
+        self._left_offboard_gap_s: float | None = None
+        self._gaps: collections.deque[tuple[float, float]] = collections.deque(maxlen=8)   # (end, length)
         self._armed = False
         self._mode = Mode.UNKNOWN
         self._landed_state: int | None = None
@@ -226,13 +239,16 @@ class AutopilotSession:
                 system_id, component_id, message):
             return Received(True, self._on_heartbeat(message, now_s))
         if self.system_id and system_id != self.system_id:
-            self.packets_rejected += 1       # another vehicle's (or a ground station's) traffic
+            self.reject("foreign_system")    # another vehicle's (or a ground station's) traffic
             return Received(False)
         if not self.component_id or component_id != self.component_id:
-            return Received(False)           # other components of our vehicle, or no autopilot yet
+            self.ignored += 1                # other components of our vehicle, or no autopilot yet
+            return Received(False)
+        if self._link_up:
+            self._last_heard_s = now_s       # any valid frame of the autopilot proves the link alive
         if isinstance(message, LocalPositionNed):
             if not np.all(np.isfinite(message.position_ned_m + message.velocity_ned_m_s)):
-                self.packets_rejected += 1
+                self.reject("non_finite")
                 return Received(False)
             self._on_position(message, now_s)
         elif isinstance(message, AttitudeNed):
@@ -241,19 +257,21 @@ class AutopilotSession:
             self._landed_state = message.landed_state
         return Received(not isinstance(message, Heartbeat))
 
-    def reject(self) -> None:
-        """Count a packet that could not be parsed (bad CRC, bad framing, truncated)."""
+    def reject(self, reason: str = "malformed") -> None:
+        """Count a packet dropped: `malformed` (bad CRC, bad framing), `truncated`, `signature`,
+        `foreign_system`, `non_finite`."""
         self.packets_rejected += 1
+        self.rejected_by_reason[reason] += 1
 
     def poll(self, now_s: float) -> LinkEvent | None:
-        """Supervise the heartbeat; returns LOST once when it has been silent for the timeout.
+        """Supervise the link; returns LOST once when the autopilot has been silent for the timeout.
 
         Silence is only judged over time we were listening: after a gap between polls (the event loop
         itself stalled) the backlog of received packets is read first, so our own stall does not pass
         for the autopilot's."""
         listening = now_s - self._last_poll_s <= self._poll_gap_s
         self._last_poll_s = now_s
-        if listening and self._link_up and now_s - self._last_heartbeat_s > self._settings.heartbeat_timeout_s:
+        if listening and self._link_up and now_s - self._last_heard_s > self._settings.heartbeat_timeout_s:
             self._link_up = False
             self._state_fresh = False
             self._expected = None
@@ -275,9 +293,14 @@ class AutopilotSession:
 
     def _on_heartbeat(self, hb: Heartbeat, now_s: float) -> LinkEvent | None:
         assert self.table is not None
-        self._last_heartbeat_s = now_s
+        self._last_heard_s = now_s
         self._armed = bool(hb.base_mode & ModeFlag.SAFETY_ARMED)
+        previous = self._mode
         self._mode = self.table.mode_of(hb.custom_mode) if hb.base_mode & ModeFlag.CUSTOM_MODE_ENABLED else Mode.OTHER
+        if self._mode is Mode.OFFBOARD:
+            self._left_offboard_gap_s = None
+        elif previous is Mode.OFFBOARD:
+            self._left_offboard_gap_s = self._recent_gap_s(now_s)
         self._supervise_mode(now_s)
         if not self._link_up:
             self._link_up = True
@@ -296,8 +319,21 @@ class AutopilotSession:
         if not self._armed:
             self._expected = None            # on the ground nobody is being fought
         elif self._expected is not None and self._mode not in self._expected:
-            self._external = True
+            # left our mode while we were streaming: someone else's choice; during our own gap the
+            # supervisor judges (the autopilot's setpoint-loss failsafe is the likely cause)
+            self._external = not self._own_gap()
             self._expected = None
+
+    def _recent_gap_s(self, now_s: float) -> float:
+        """The longest gap in our setpoints that is still going on or ended within `GAP_SEEN_WITHIN_S`:
+        the heartbeat that shows a failsafe's mode change may come after our stream resumed (a lost
+        heartbeat, or a backlog read after our own loop stalled, its older heartbeats still offboard)."""
+        ended = [length for end_s, length in self._gaps if now_s - end_s <= GAP_SEEN_WITHIN_S]
+        return max([now_s - self._last_setpoint_s, *ended])
+
+    def _own_gap(self) -> bool:
+        gap_s = self._left_offboard_gap_s
+        return gap_s is not None and gap_s >= self._settings.offboard_loss_timeout_s
 
     def _on_position(self, msg: LocalPositionNed, now_s: float) -> None:
         self._state = OwnState(now_s, ned_to_enu(msg.position_ned_m), ned_to_enu(msg.velocity_ned_m_s),
@@ -319,7 +355,8 @@ class AutopilotSession:
         return AutopilotStatus(
             t_s=now_s, link_up=self._link_up, flavour=table.flavour if table else Flavour.UNKNOWN,
             system_id=self.system_id, armed=self._armed, in_air=self._in_air(), mode=self._mode,
-            state=self._state, mode_changed_externally=self._external, packets_rejected=self.packets_rejected)
+            state=self._state, mode_changed_externally=self._external, packets_rejected=self.packets_rejected,
+            offboard_left_after_gap_s=self._left_offboard_gap_s)
 
     def _in_air(self) -> bool:
         if self._landed_state is not None:
@@ -344,6 +381,8 @@ class AutopilotSession:
             return None                      # ArduPilot stops on non-finite values; never send them
         if now_s - self._last_setpoint_s > self._stream_gap_s:
             self._stream_start_s = now_s
+        if now_s - self._last_setpoint_s > self._stream_gap_s and self._last_setpoint_s > -math.inf:
+            self._gaps.append((now_s, now_s - self._last_setpoint_s))
         self._last_setpoint_s = now_s
         return PositionTargetLocalNed(
             self.system_id, self.component_id, MavFrame.LOCAL_NED, self.table.velocity_type_mask,
@@ -381,6 +420,7 @@ class AutopilotSession:
         """A request that leads to one of `modes` is on its way (backends whose library sends the
         command itself call this; the command builders below call it for theirs)."""
         self._external = False
+        self._left_offboard_gap_s = None
         self._pending = (modes, now_s + self._mode_grace_s)
 
     def mode_command(self, mode: Mode, now_s: float) -> CommandLong:

@@ -44,6 +44,7 @@ from .mavlink_session import (
     parse_connection,
     reconnect_delay_s,
 )
+from .mavlink_signing import UNSIGNED_ALWAYS_ACCEPTED, TimestampStore, load_key, timestamp_path, wall_ticks
 from .mavlink_tables import MavCmd, MavResult, MsgId
 from .owned_tasks import OwnedTasks
 
@@ -157,20 +158,43 @@ class PymavlinkLink:
     """`AutopilotLink` over pymavlink. `async with PymavlinkLink(settings) as link:` opens the connection
     and starts the supervisor task; it does not wait for the autopilot (watch `status().link_up`).
 
-    `reconnects` counts transport re-opens after a link loss. Commands are retried up to
-    `command_retries` times, `command_timeout_s` apart, and raise `AutopilotCommandError` when refused.
+    `reconnects` counts transport re-opens after a link loss. Commands are sent up to `command_retries`
+    times, waiting `command_timeout_s` for the first acknowledgement and twice as long for each retry
+    (a lossy radio gets time, a dead one is given up within the service's action timeout), with the
+    confirmation field counting the retransmissions as the MAVLink command protocol asks; they raise
+    `AutopilotCommandError` when refused (the waits are capped at `command_wait_max_s`, so that the
+    default four tries end within the service's action timeout). Every command is idempotent: arming an armed vehicle or asking
+    for the mode it is in sends nothing, and a retransmission of an accepted command changes nothing.
+
+    With `signing_key_file` every outgoing frame is signed (MAVLink 2 signing, pymavlink's
+    `MAVLinkSigning`, link id = our component id) and every frame of the autopilot must be signed with
+    the same key: a wrongly signed one is dropped, an unsigned one too unless `signing_unsigned =
+    "accept"` (a radio's RADIO_STATUS and traffic reports always pass, as on PX4); each is counted in
+    `signature_rejects` and `packets_rejected`. The timestamp is saved every second and at exit.
     """
 
     def __init__(self, settings: AutopilotSettings, *, clock: Callable[[], float] = time.time,
-                 rng: random.Random | None = None, command_timeout_s: float = 1.0, command_retries: int = 3) -> None:
+                 rng: random.Random | None = None, command_timeout_s: float = 0.5, command_retries: int = 4,
+                 command_wait_max_s: float = 1.0) -> None:
         self.settings = settings
         self._endpoint = parse_connection(settings.connection)
         self._clock = clock
         self._rng = rng or random.Random()
         self._command_timeout_s = command_timeout_s
         self._command_retries = command_retries
+        self._command_wait_max_s = command_wait_max_s
         self._session = AutopilotSession(settings)
         self._mav = mavlink.MAVLink(self, settings.system_id or 1, settings.component_id)
+        self._key: bytes | None = None
+        self._timestamps: TimestampStore | None = None
+        self._stream_timestamps: dict = {}   # the autopilot's signing streams, kept across parser resets
+        self.signature_rejects = 0
+        if settings.signing_key_file:
+            self._key = load_key(settings.signing_key_file)
+            self._timestamps = TimestampStore(timestamp_path(settings.signing_key_file, settings.signing_timestamp_file))
+            signing = self._mav.signing
+            signing.secret_key, signing.sign_outgoing, signing.link_id = self._key, True, settings.component_id & 0xFF
+            signing.timestamp = self._timestamps.initial(time.time())
         self._parser = self._new_parser()
         self._transport: _Udp | _Serial | None = None
         self._waiters: dict[tuple, list[asyncio.Future]] = {}
@@ -197,6 +221,14 @@ class PymavlinkLink:
         assert self._stack is not None
         self._owned.cancel_all()
         await self._stack.aclose()
+        self._save_timestamp()
+
+    def _save_timestamp(self) -> None:
+        if self._timestamps is not None:
+            try:
+                self._timestamps.save(self._mav.signing.timestamp)
+            except OSError as error:   # a read-only disk must not stop the link; the next start says so
+                log.warning("signing timestamp not saved to %s: %s", self._timestamps.path, error.strerror)
 
     async def _open_transport(self) -> None:
         endpoint = self._endpoint
@@ -220,11 +252,16 @@ class PymavlinkLink:
             self._transport = None
 
     async def _supervise(self) -> None:
-        """Heartbeat supervision at 10 Hz; on loss (or a transport that never opened) re-open with backoff."""
+        """Link supervision at 10 Hz; on loss (or a transport that never opened) re-open with backoff. The
+        signing timestamp is saved once a second."""
+        ticks = 0
         while True:
+            ticks += 1
+            if ticks % 10 == 0:
+                self._save_timestamp()
             if self._session.poll(self._clock()) is LinkEvent.LOST:
                 self._link_up.clear()
-                log.warning("autopilot heartbeat lost for %.1f s: setpoints withheld, reconnecting",
+                log.warning("autopilot silent for %.1f s: setpoints withheld, reconnecting",
                             self.settings.heartbeat_timeout_s)
                 await self._reconnect()
             elif self._transport is None:
@@ -251,11 +288,17 @@ class PymavlinkLink:
 
     # -- bytes in ------------------------------------------------------------------------------------
 
-    @staticmethod
-    def _new_parser():
+    def _new_parser(self):
         parser = mavlink.MAVLink(None)
         parser.robust_parsing = True    # bad bytes become BAD_DATA messages instead of exceptions
+        if self._key is not None:
+            parser.signing.secret_key = self._key
+            parser.signing.stream_timestamps = self._stream_timestamps
+            parser.signing.allow_unsigned_callback = self._accept_unsigned
         return parser
+
+    def _accept_unsigned(self, _parser, message_id: int) -> bool:
+        return self.settings.signing_unsigned == "accept" or message_id in UNSIGNED_ALWAYS_ACCEPTED
 
     def _on_bytes(self, data: bytes, source) -> None:
         now_s = self._clock()
@@ -266,11 +309,13 @@ class PymavlinkLink:
             messages = []
             session.reject()
         if self._endpoint.kind != "serial" and self._parser.buf_len():
-            session.reject()                      # a truncated frame: UDP frames never continue
+            session.reject("truncated")           # a truncated frame: UDP frames never continue
             self._parser = self._new_parser()
         for msg in messages:
             if msg.get_type() == "BAD_DATA":
-                session.reject()
+                signature = "signature" in getattr(msg, "reason", "")
+                self.signature_rejects += signature
+                session.reject("signature" if signature else "malformed")
                 continue
             inbound = decode(msg, session.system_id, self.settings.component_id)
             received = session.receive(msg.get_srcSystem(), msg.get_srcComponent(), inbound, now_s)
@@ -313,6 +358,8 @@ class PymavlinkLink:
 
     def _send(self, msg) -> None:
         self._mav.srcSystem = self._session.system_id or self.settings.system_id or 1
+        if self._key is not None:   # the signing clock follows the wall clock where it is ahead
+            self._mav.signing.timestamp = max(self._mav.signing.timestamp, wall_ticks(time.time()))
         self._mav.send(msg)
 
     def _boot_ms(self) -> int:
@@ -342,6 +389,9 @@ class PymavlinkLink:
         self._waiters.setdefault(key, []).append(future)
         return future
 
+    def _ack_timeout_s(self, attempt: int) -> float:
+        return min(self._command_timeout_s * 2.0 ** attempt, self._command_wait_max_s)
+
     async def _command(self, command: CommandLong) -> None:
         name = _name(MavCmd, command.command)
         for confirmation in range(self._command_retries):
@@ -349,7 +399,7 @@ class PymavlinkLink:
             self._send(mavlink.MAVLink_command_long_message(command.target_system, command.target_component,
                                                             command.command, confirmation, *command.params))
             try:
-                result = await asyncio.wait_for(future, self._command_timeout_s)
+                result = await asyncio.wait_for(future, self._ack_timeout_s(confirmation))
             except TimeoutError:
                 continue
             if result != MavResult.ACCEPTED:
@@ -358,12 +408,12 @@ class PymavlinkLink:
         raise AutopilotCommandError(f"{name}: no acknowledgement after {self._command_retries} tries")
 
     async def _set_param(self, param: ParamSet) -> None:
-        for _ in range(self._command_retries):
+        for attempt in range(self._command_retries):
             future = self._wait_for(("param", param.name))
             self._send(mavlink.MAVLink_param_set_message(param.target_system, param.target_component,
                                                          param.name.encode(), param.value, param.param_type))
             try:
-                value = await asyncio.wait_for(future, self._command_timeout_s)
+                value = await asyncio.wait_for(future, self._ack_timeout_s(attempt))
             except TimeoutError:
                 continue
             if not math.isclose(value, param.value, rel_tol=1e-6, abs_tol=1e-6):
@@ -372,7 +422,10 @@ class PymavlinkLink:
         raise AutopilotCommandError(f"{param.name}: no PARAM_VALUE after {self._command_retries} tries")
 
     async def _mode(self, mode: Mode, timeout_s: float = 3.0) -> None:
-        """Ask for `mode` and wait until the heartbeat shows it."""
+        """Ask for `mode` and wait until the heartbeat shows it; in it already, only claim it."""
+        if self._session.mode is mode:
+            self._session.expect_modes(frozenset({mode}), self._clock())
+            return
         try:
             await self._command(self._session.mode_command(mode, self._clock()))
             await self._until(lambda s: s.mode is mode, timeout_s, f"mode {mode.value} not reached")
@@ -391,8 +444,10 @@ class PymavlinkLink:
         table = self._require_table()
         if table.arm_mode is not None and self._session.mode is not table.arm_mode:
             await self._mode(table.arm_mode)
+        if self.status().armed:
+            return
         await self._command(self._session.arm_command())
-        await self._until(lambda s: s.armed, 2.0, "not armed")
+        await self._until(lambda s: s.armed, 3.0, "not armed")
 
     async def takeoff(self, altitude_m: float) -> None:
         table = self._require_table()
