@@ -136,35 +136,7 @@ class Received:
 
 
 # ---------------------------------------------------------------------------------------------------
-# Connection strings and reconnect pacing
-
-
-@dataclass(frozen=True)
-class Endpoint:
-    kind: str           # "udpin" (listen), "udpout" (send to), "serial"
-    host: str = ""
-    port: int = 0
-    device: str = ""
-    baud: int = 0
-
-
-def parse_connection(text: str) -> Endpoint:
-    """`udpin:HOST:PORT`, `udpout:HOST:PORT`, `udp:HOST:PORT` (= udpin, as in mavutil) or
-    `serial:DEVICE:BAUD`; raises ValueError naming what is wrong."""
-    kind, sep, rest = text.partition(":")
-    if not sep:
-        raise ValueError(f"connection {text!r}: expected KIND:..., KIND one of udpin, udpout, serial")
-    if kind in ("udpin", "udpout", "udp"):
-        host, sep, port_text = rest.rpartition(":")
-        if not sep or not port_text.isdigit() or not 0 < int(port_text) < 65536:
-            raise ValueError(f"connection {text!r}: expected {kind}:HOST:PORT with PORT in 1..65535")
-        return Endpoint("udpout" if kind == "udpout" else "udpin", host or "0.0.0.0", int(port_text))
-    if kind == "serial":
-        device, sep, baud_text = rest.rpartition(":")
-        if not sep or not device or not baud_text.isdigit():
-            raise ValueError(f"connection {text!r}: expected serial:DEVICE:BAUD")
-        return Endpoint("serial", device=device, baud=int(baud_text))
-    raise ValueError(f"connection {text!r}: unknown kind {kind!r} (udpin, udpout, serial)")
+# Reconnect pacing (connection strings: pacnav_onboard/config/endpoints.py)
 
 
 def reconnect_delay_s(attempt: int, max_s: float, rng: random.Random) -> float:

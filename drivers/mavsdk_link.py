@@ -36,18 +36,17 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from pacnav_onboard.core.messages import VelocityCommand
 from pacnav_onboard.config.settings import AutopilotSettings
+from pacnav_onboard.config.endpoints import Endpoint, parse_connection
 
 from .autopilot import AutopilotCommandError, AutopilotStatus, Mode
 from .mavlink_session import (
     AttitudeNed,
     AutopilotSession,
     CommandLong,
-    Endpoint,
     ExtendedSysState,
     Heartbeat,
     LinkEvent,
     LocalPositionNed,
-    parse_connection,
 )
 from .mavlink_tables import MavResult
 from .owned_tasks import OwnedTasks

@@ -27,13 +27,14 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from pacnav_onboard.core.messages import VelocityCommand
 from pacnav_onboard.config.settings import AutopilotSettings
 
+from pacnav_onboard.config.endpoints import SERIAL_BAUDS, Endpoint, parse_connection
+
 from .autopilot import AutopilotCommandError, AutopilotStatus, Mode
 from .mavlink_session import (
     AttitudeNed,
     AutopilotSession,
     CommandAck,
     CommandLong,
-    Endpoint,
     ExtendedSysState,
     Heartbeat,
     Inbound,
@@ -41,7 +42,6 @@ from .mavlink_session import (
     LocalPositionNed,
     ParamSet,
     ParamValue,
-    parse_connection,
     reconnect_delay_s,
 )
 from .mavlink_tables import MavCmd, MavResult, MsgId
@@ -50,8 +50,7 @@ from .owned_tasks import OwnedTasks
 log = logging.getLogger(__name__)
 
 _STREAM_RATES_HZ = {MsgId.LOCAL_POSITION_NED: 30.0, MsgId.ATTITUDE: 30.0, MsgId.EXTENDED_SYS_STATE: 2.0}
-_BAUD = {rate: getattr(termios, f"B{rate}") for rate in (57600, 115200, 230400, 460800, 500000, 921600, 1000000,
-                                                         1500000, 2000000, 3000000) if hasattr(termios, f"B{rate}")}
+_BAUD = {rate: getattr(termios, f"B{rate}") for rate in SERIAL_BAUDS if hasattr(termios, f"B{rate}")}
 
 
 def _name(enum_type, value: int) -> str:

@@ -33,8 +33,8 @@ ALLOWED = {
     "core": {"config"},
     "supervisor": {"core", "config"},
     "drivers": {"core", "config"},
-    "service": {"drivers", "supervisor", "core", "config"},
-    "sim": {"drivers", "core", "config"},
+    "service": {"drivers", "supervisor", "core", "config", "root"},
+    "sim": {"drivers", "core", "config", "root"},
 }
 
 #: third-party and standard modules that do I/O, read clocks or draw global randomness

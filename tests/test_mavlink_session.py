@@ -11,9 +11,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from drivers.autopilot import AutopilotCommandError, Flavour, Mode
 from drivers.mavlink_session import (
-    AttitudeNed, AutopilotSession, CommandLong, Endpoint, ExtendedSysState, Heartbeat, LinkEvent,
-    LocalPositionNed, parse_connection, reconnect_delay_s,
+    AttitudeNed, AutopilotSession, CommandLong, ExtendedSysState, Heartbeat, LinkEvent, LocalPositionNed,
+    reconnect_delay_s,
 )
+from pacnav_onboard.config.endpoints import Endpoint, parse_connection
 from drivers.mavlink_tables import (
     ARDUPILOT, FLAVOURS, PX4, TYPE_MASK_VELOCITY_YAW, LandedState, MavAutopilot, MavCmd, MavComponent, MavFrame,
     MavResult, MavState, MavType, ModeFlag, MsgId, ParamType, ProtocolCapability, px4_custom_mode,

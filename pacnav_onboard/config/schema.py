@@ -17,7 +17,7 @@ import tomllib
 import types
 import typing
 from pathlib import Path
-from typing import Any, Literal, get_args, get_origin
+from typing import Any, Callable, Literal, get_args, get_origin
 
 
 class SettingsError(ValueError):
@@ -26,14 +26,18 @@ class SettingsError(ValueError):
     def __init__(self, errors: list[str], source: str = "") -> None:
         self.errors = errors
         head = f"{source}: " if source else ""
-        super().__init__(head + f"{len(errors)} error(s)\n" + "\n".join(f"  {e}" for e in errors))
+        if len(errors) == 1:   # one line, as a command-line error
+            super().__init__(head + errors[0])
+        else:
+            super().__init__(head + f"{len(errors)} error(s)\n" + "\n".join(f"  {e}" for e in errors))
 
 
 def param(default: Any, doc: str, *, gt=None, ge=None, lt=None, le=None,
-          search: tuple[float, float] | None = None) -> Any:
+          search: tuple[float, float] | None = None, check: Callable[[Any], str | None] | None = None) -> Any:
     """Declare a settings field with its default, description (with unit) and bounds; `search` is the
-    [low, high] range a parameter search (`pacnav-sim tune`) may try for it."""
-    metadata = {"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "search": search}
+    [low, high] range a parameter search (`pacnav-sim tune`) may try for it; `check` says what is wrong
+    with a value (of each element, for a list), or returns None."""
+    metadata = {"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "search": search, "check": check}
     if isinstance(default, (list, dict)) or dataclasses.is_dataclass(default):
         return dataclasses.field(default_factory=lambda: default, metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)
@@ -136,6 +140,17 @@ def _check_bounds(value: Any, meta: typing.Mapping, key: str, errors: list[str])
                 errors.append(f"{key}: must be {word} {limit}, got {number!r}")
 
 
+def _check_value(value: Any, meta: typing.Mapping, key: str, errors: list[str]) -> None:
+    check = meta.get("check")
+    if check is None:
+        return
+    items = enumerate(value) if isinstance(value, tuple) else ((None, value),)
+    for index, item in items:
+        problem = check(item)
+        if problem is not None:
+            errors.append(f"{key}{'' if index is None else f'[{index}]'}: {problem}, got {item!r}")
+
+
 def _build(cls: type, data: dict, prefix: str, errors: list[str]) -> Any:
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
@@ -152,6 +167,8 @@ def _build(cls: type, data: dict, prefix: str, errors: list[str]) -> Any:
         value = _convert(data[name], hints[name], key, errors)
         if len(errors) == before:
             _check_bounds(value, f.metadata, key, errors)
+        if len(errors) == before:
+            _check_value(value, f.metadata, key, errors)
         if len(errors) == before:
             values[name] = value
     if errors:
@@ -176,9 +193,15 @@ def read_toml(path: str | Path) -> dict:
     """Parse a TOML file, or raise `SettingsError` saying why it could not be read."""
     path = Path(path)
     try:
-        return tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise SettingsError([f"file not found: {path}"], str(path)) from None
+        raise SettingsError(["file not found"], str(path)) from None
+    except IsADirectoryError:
+        raise SettingsError(["is a directory, not a TOML file"], str(path)) from None
+    except UnicodeDecodeError as exc:
+        raise SettingsError([f"not UTF-8 text (byte {exc.start}): not a TOML file"], str(path)) from None
+    except OSError as exc:
+        raise SettingsError([f"cannot be read: {exc.strerror}"], str(path)) from None
     except tomllib.TOMLDecodeError as exc:
         raise SettingsError([f"not valid TOML: {exc}"], str(path)) from None
 

@@ -11,6 +11,9 @@ import sys
 from dataclasses import dataclass
 from typing import Literal
 
+from pacnav_onboard.config.endpoints import (
+    connection_error, key_prefix_error, listen_endpoint_error, name_error, zenoh_endpoint_error,
+)
 from pacnav_onboard.config.schema import load_toml, param, render_toml, section
 
 #: the navigators `planner.navigator` may name; the registry in pacnav_onboard/core/planning/navigators.py
@@ -184,7 +187,8 @@ class AutopilotSettings:
     """MAVLink link to the flight controller (docs/design.md §7)."""
 
     backend: Literal["pymavlink", "mavsdk"] = param("pymavlink", "MAVLink implementation (pacnav_onboard/service/backends.py)")
-    connection: str = param("udpin:0.0.0.0:14540", "connection string: udpin:HOST:PORT, udpout:HOST:PORT, serial:DEV:BAUD")
+    connection: str = param("udpin:0.0.0.0:14540", "connection string: udpin:HOST:PORT, udpout:HOST:PORT, serial:DEV:BAUD",
+                            check=connection_error)
     flavour: Literal["auto", "px4", "ardupilot"] = param("auto", "autopilot type; auto = from its heartbeat")
     system_id: int = param(0, "vehicle system id; 0 = take it from the autopilot's heartbeat", ge=0, le=255)
     component_id: int = param(191, "this companion's component id (MAV_COMP_ID_ONBOARD_COMPUTER)", ge=1, le=255)
@@ -201,16 +205,17 @@ class ZenohSettings:
     """Zenoh session used for sensor inputs and telemetry inside the drone (docs/design.md §7)."""
 
     mode: Literal["peer", "router", "client"] = param("peer", "session mode")
-    listen: tuple[str, ...] = param((), "endpoints to listen on, e.g. tcp/127.0.0.1:7447")
-    connect: tuple[str, ...] = param(("tcp/127.0.0.1:7447",), "endpoints to connect to")
-    key_prefix: str = param("pacnav", "key expressions are <key_prefix>/<uav>/...")
+    listen: tuple[str, ...] = param((), "endpoints to listen on, e.g. tcp/127.0.0.1:7447", check=listen_endpoint_error)
+    connect: tuple[str, ...] = param(("tcp/127.0.0.1:7447",), "endpoints to connect to", check=zenoh_endpoint_error)
+    key_prefix: str = param("pacnav", "key expressions are <key_prefix>/<uav>/...", check=key_prefix_error)
 
 
 @dataclass(frozen=True)
 class ServiceSettings:
     """Lifecycle and failsafes of the onboard service (docs/design.md §8)."""
 
-    uav: str = param("uav1", "this drone's name in key expressions and logs")
+    uav: str = param("uav1", "this drone's name in key expressions and logs (letters, digits, _ and -)",
+                     check=name_error)
     sensor_transport: Literal["zenoh"] = param("zenoh", "transport of the sensor inputs and the telemetry")
     state_timeout_s: float = param(0.5, "own state older than this → zero velocity, s", gt=0)
     scan_timeout_s: float = param(0.5, "scan older than this → zero velocity, s", gt=0)

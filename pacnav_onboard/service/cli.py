@@ -1,31 +1,56 @@
-"""`pacnav-onboard`: run the service, or validate a configuration file."""
+"""`pacnav-onboard`: run the service, or validate a configuration file.
+
+Every user error (a bad file, a bad argument) is one line on stderr and exit status 2, which the
+systemd unit does not restart (`RestartPreventExitStatus=2`); the whole file is validated before the
+service warms up.
+"""
 
 from __future__ import annotations
 
-import argparse
 import sys
 
+from pacnav_onboard.command_line import Parser, Version
 from pacnav_onboard.config.settings import DEFAULT_HEADER, load_config
 from pacnav_onboard.config.schema import SettingsError, render_toml
+
+EXAMPLES = """commands:
+  pacnav-onboard --config FILE        run the service with this drone's configuration
+  pacnav-onboard check-config FILE    validate FILE; print the effective configuration (exit 0)
+                                      or every error with its key (exit 2)
+
+examples:
+  pacnav-onboard check-config /etc/pacnav/uav1.toml
+  pacnav-onboard --config /etc/pacnav/uav1.toml
+
+exit status: 0 stopped by SIGTERM/SIGINT, 1 a crash (systemd restarts it), 2 a bad configuration
+or argument (not restarted). Every key: config/default.toml."""
+
+
+def _check_config(argv: list[str]) -> int:
+    parser = Parser(prog="pacnav-onboard check-config",
+                    description="Validate a drone's configuration file as the service would before starting, "
+                                "and print the effective configuration (every key, defaults filled in).",
+                    epilog="example: pacnav-onboard check-config /etc/pacnav/uav1.toml")
+    parser.add_argument("file", help="the TOML file to check")
+    args = parser.parse_args(argv)
+    try:
+        config = load_config(args.file)
+    except SettingsError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    sys.stdout.write(render_toml(config, f"effective configuration of {args.file}\n" + DEFAULT_HEADER))
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["check-config"]:
-        parser = argparse.ArgumentParser(prog="pacnav-onboard check-config",
-                                         description="Validate a configuration file; print the effective config.")
-        parser.add_argument("file")
-        args = parser.parse_args(argv[1:])
-        try:
-            config = load_config(args.file)
-        except SettingsError as exc:
-            print(exc, file=sys.stderr)
-            return 2
-        sys.stdout.write(render_toml(config, f"effective configuration of {args.file}\n" + DEFAULT_HEADER))
-        return 0
-    parser = argparse.ArgumentParser(prog="pacnav-onboard", description="PACNav onboard service.",
-                                     epilog="pacnav-onboard check-config FILE validates a file.")
-    parser.add_argument("--config", required=True, help="the drone's TOML configuration")
+        return _check_config(argv[1:])
+    parser = Parser(prog="pacnav-onboard", usage="pacnav-onboard --config FILE | check-config FILE | --version",
+                    description="PACNav onboard service: one process per drone, MAVLink to its autopilot, "
+                                "sensors and telemetry on Zenoh.", epilog=EXAMPLES)
+    parser.add_argument("--config", required=True, metavar="FILE", help="the drone's TOML configuration")
+    parser.add_argument("--version", action=Version)
     args = parser.parse_args(argv)
     try:
         config = load_config(args.config)
