@@ -34,7 +34,8 @@ class Version(argparse.Action):
         super().__init__(option_strings, dest, nargs=0, help="print the version and the code revision, then exit")
 
     def __call__(self, parser, namespace, values, option_string=None):
-        parser.exit(0, version_text(parser.prog.split()[0]) + "\n")
+        print(version_text(parser.prog.split()[0]))
+        parser.exit(0)
 
 
 def integer_at_least(least: int):

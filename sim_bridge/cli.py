@@ -1,62 +1,111 @@
 """`pacnav-sim`: the simulator's command line (docs/design.md §7).
 
-    pacnav-sim run   --scenario FILE [--controller NAME] [--seed S] [--out DIR]
-    pacnav-sim batch --scenario FILE --runs R [--controller NAME] [--seed S] --json FILE [--workers W]
-    pacnav-sim sitl  --scenario FILE [--spawn] [--out DIR]
+    pacnav-sim run   --scenario FILE [--controller NAME] [--seed S] [--out DIR] [--force]
+    pacnav-sim batch --scenario FILE --runs R [--controller NAME] [--seed S] --json FILE [--workers W] [--force]
+    pacnav-sim sitl  --scenario FILE [--spawn] [--out DIR] [--force]
     pacnav-sim tune  --scenario FILE... --trials N --storage sqlite:///FILE.db [--controller NAME] [--out FILE]
 
 `run` and `batch` fly the in-process simulator; `sitl` runs the full stack (MAVLink bridge plus, with
---spawn, one onboard service per drone); `tune` searches the onboard config (`sim_bridge.tune`). `--config` gives the onboard config every drone starts from.
-Exit status: 0 done, 2 bad arguments or an invalid scenario/config file.
+--spawn, one onboard service per drone); `tune` searches the onboard config (`sim_bridge.tune`).
+`--config` gives the onboard config every drone starts from.
+
+Every argument and output path is checked before any work starts; an earlier run's results are never
+overwritten without `--force` (`run` and `sitl` without `--out` pick a new directory).
+Exit status: 0 done, 2 a bad argument, an output path that cannot be written, or an invalid
+scenario/config file (one line per error, no traceback).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
 import time
 from pathlib import Path
 
+from pacnav_onboard import code_revision
+from pacnav_onboard.command_line import Parser, Version, count, seed, workers
 from pacnav_onboard.config.settings import OnboardConfig, load_config
-from pacnav_onboard.config.schema import SettingsError
+from pacnav_onboard.config.schema import SettingsError, to_mapping
 
-from .metrics import summarize
-from .runner import run_batch, run_episode
+from .metrics import describe_runs, summarize
+from .runner import controller_name, run_batch, run_episode
 from .scenario import CONTROLLERS, Scenario, load_scenario
 
+#: files a run leaves in its directory; one of them there means an earlier run's results
+RUN_OUTPUTS = ("metrics.json", "run.png", "sitl.json")
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="pacnav-sim", description="PACNav forest simulator")
-    commands = parser.add_subparsers(dest="command", required=True)
+EXAMPLES = {
+    "run": """examples:
+  pacnav-sim run --scenario config/scenarios/forest.toml                 # into a new out/forest-pacnav-seed<S>
+  pacnav-sim run --scenario config/scenarios/dense.toml --controller boids --seed 7 --out out/dense-boids
+  pacnav-sim run --scenario config/scenarios/forest.toml --out out/forest --force   # replace an earlier run""",
+    "batch": """examples:
+  pacnav-sim batch --scenario config/scenarios/forest.toml --runs 50 --workers 2 --json out/forest.json
+  pacnav-sim batch --scenario config/scenarios/harsh.toml --runs 20 --seed 5000 --controller boids --json out/h.json""",
+    "sitl": """examples:
+  pacnav-sim sitl --scenario config/scenarios/small.toml --spawn --out out/sitl   # the whole stack, then exit
+  pacnav-sim sitl --scenario config/scenarios/small.toml                         # vehicles only, until Ctrl-C""",
+    "tune": """examples:
+  pacnav-sim tune --scenario config/scenarios/harsh.toml --trials 40 --storage sqlite:///out/tune.db \\
+      --workers 2 --out out/pacnav-harsh.toml
+  pacnav-sim tune --scenario config/scenarios/dense.toml --controller boids --trials 15 \\
+      --storage sqlite:///out/tune.db --out out/dense-boids.toml""",
+}
 
-    def common(sub: argparse.ArgumentParser) -> None:
+
+def _parser() -> Parser:
+    parser = Parser(prog="pacnav-sim", description="PACNav forest simulator: one run, a Monte Carlo batch, the "
+                    "full stack (SITL), or a search of the onboard config.",
+                    epilog="Each command has its own help and examples: pacnav-sim COMMAND --help.")
+    parser.add_argument("--version", action=Version)
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=Parser)
+
+    def command(name: str, summary: str, description: str) -> Parser:
+        return commands.add_parser(name, help=summary, description=description, epilog=EXAMPLES[name])
+
+    def common(sub: Parser) -> None:
         sub.add_argument("--scenario", required=True, type=Path, help="scenario TOML file")
         sub.add_argument("--controller", choices=CONTROLLERS, help="override the scenario's [controller] name")
-        sub.add_argument("--seed", type=int, help="seed (of the first run); default: the scenario's")
+        sub.add_argument("--seed", type=seed, help="seed (of the first run), >= 0; default: the scenario's")
         sub.add_argument("--config", type=Path, help="onboard config TOML the drones start from (default: built-in)")
 
-    run = commands.add_parser("run", help="one run: metrics.json and run.png in --out")
+    force = "overwrite the results of an earlier run there"
+    run = command("run", "one run: metrics.json and run.png",
+                  "Fly one episode in the in-process simulator (lock-step, faster than real time) and write its "
+                  "metrics (metrics.json) and picture (run.png).")
     common(run)
-    run.add_argument("--out", type=Path, default=Path("out"), help="output directory (default: out)")
+    run.add_argument("--out", type=Path, help="output directory (default: a new out/SCENARIO-CONTROLLER-seedS)")
+    run.add_argument("--force", action="store_true", help=force)
 
-    batch = commands.add_parser("batch", help="Monte Carlo: R runs with seeds S, S+1, ...; metrics JSON")
+    batch = command("batch", "Monte Carlo: R runs with seeds S, S+1, ...; metrics JSON",
+                    "Fly R episodes with seeds S, S+1, ... (in worker processes with --workers) and write the "
+                    "batch's metrics: success rate with its Wilson interval, failure classes, per-run values.")
     common(batch)
-    batch.add_argument("--runs", type=int, required=True, help="number of runs")
+    batch.add_argument("--runs", type=count, required=True, help="number of runs, >= 1")
     batch.add_argument("--json", type=Path, required=True, help="metrics JSON file to write")
-    batch.add_argument("--workers", type=int, default=1, help="worker processes (default 1; 0 = all cores)")
+    batch.add_argument("--workers", type=workers, default=1, help="worker processes (default 1; 0 = all cores)")
     batch.add_argument("--quiet", action="store_true", help="no progress bar")
+    batch.add_argument("--force", action="store_true", help="overwrite an existing --json file")
 
-    sitl = commands.add_parser("sitl", help="full stack: MAVLink bridge (+ --spawn: one service per drone)")
+    sitl = command("sitl", "full stack: MAVLink bridge (+ --spawn: one service per drone)",
+                   "Run the world in real time behind one emulated autopilot per drone and publish each drone's "
+                   "sensors on Zenoh. With --spawn, start one pacnav-onboard service per drone, fly the episode "
+                   "and write metrics.json, run.png and sitl.json; without it, serve services, MAVSDK or "
+                   "MAVProxy started by hand until Ctrl-C.")
     sitl.add_argument("--scenario", required=True, type=Path, help="scenario TOML file")
     sitl.add_argument("--spawn", action="store_true", help="also start one pacnav-onboard service per drone")
-    sitl.add_argument("--out", type=Path, default=Path("out"), help="output directory (default: out)")
-    sitl.add_argument("--seed", type=int, help="seed (default: the scenario's)")
+    sitl.add_argument("--out", type=Path, help="output directory (default: a new out/sitl-SCENARIO-seedS)")
+    sitl.add_argument("--seed", type=seed, help="seed, >= 0 (default: the scenario's)")
     sitl.add_argument("--config", type=Path, help="onboard config every service starts from (default: built-in)")
     sitl.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4", help="emulated autopilot (default px4)")
+    sitl.add_argument("--force", action="store_true", help=force)
 
-    tune = commands.add_parser("tune", help="search the controller's config keys (Optuna TPE), validate the best")
+    tune = command("tune", "search the controller's config keys (Optuna TPE), validate the best",
+                   "Search the onboard config keys that declare a search range, for one controller, with "
+                   "Optuna's seeded TPE sampler on training seeds; then fly the best trial and the defaults on "
+                   "separate validation seeds and write the best as an onboard config. A second invocation "
+                   "with the same --storage adds trials to the study.")
     tune.add_argument("--scenario", required=True, nargs="+", type=Path, help="scenario TOML file(s) to tune on")
     tune.add_argument("--controller", choices=CONTROLLERS, help="override the scenarios' [controller] name")
     tune.add_argument("--config", type=Path, help="onboard config the search starts from (default: built-in)")
@@ -64,11 +113,11 @@ def _parser() -> argparse.ArgumentParser:
     tune.add_argument("--storage", required=True, help="Optuna storage URL, e.g. sqlite:///out/tune.db")
     tune.add_argument("--study-name", help="default: the scenario names and the controller, e.g. dense-boids")
     tune.add_argument("--keys", nargs="+", help="search only these dotted keys, e.g. boids.cohesion_weight")
-    tune.add_argument("--train-seeds", type=int, default=3000, help="first training seed (default 3000)")
+    tune.add_argument("--train-seeds", type=seed, default=3000, help="first training seed (default 3000)")
     tune.add_argument("--runs-per-trial", type=int, default=4, help="runs per scenario and trial (default 4)")
-    tune.add_argument("--validation-seed", type=int, default=5000, help="first validation seed (default 5000)")
+    tune.add_argument("--validation-seed", type=seed, default=5000, help="first validation seed (default 5000)")
     tune.add_argument("--validation-runs", type=int, default=20, help="validation runs per scenario (default 20)")
-    tune.add_argument("--sampler-seed", type=int, default=0, help="seed of the TPE sampler (default 0)")
+    tune.add_argument("--sampler-seed", type=seed, default=0, help="seed of the TPE sampler (default 0)")
     tune.add_argument("--workers", type=int, default=1, help="worker processes (default 1; 0 = all cores)")
     tune.add_argument("--out", type=Path, default=Path("out/best.toml"), help="best config (default out/best.toml)")
     return parser
@@ -80,9 +129,64 @@ def _load(args) -> tuple[Scenario, OnboardConfig]:
     return scenario, config
 
 
+def _usage_error(args, message: str) -> SettingsError:
+    return SettingsError([message], f"pacnav-sim {args.command}")
+
+
+def _writable(args, flag: str, directory: Path) -> None:
+    """`directory` exists or can be created, and files can be written in it."""
+    existing = directory
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise _usage_error(args, f"{flag} {directory}: {existing} is a file, so the directory cannot be created")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise _usage_error(args, f"{flag} {directory}: {existing} is not writable")
+
+
+def _holds_a_run(directory: Path) -> list[str]:
+    return [name for name in RUN_OUTPUTS if (directory / name).exists()]
+
+
+def output_dir(args, flag: str, directory: Path | None, default: Path) -> Path:
+    """The directory a run writes into, checked before the run: `directory` (an error if it is a file,
+    cannot be written, or holds an earlier run's results without --force), else the first of `default`,
+    `default-2`, `default-3`, ... that holds no run."""
+    if directory is None:
+        directory, k = default, 1
+        while _holds_a_run(directory):
+            k += 1
+            directory = default.with_name(f"{default.name}-{k}")
+    elif directory.exists() and not directory.is_dir():
+        raise _usage_error(args, f"{flag} {directory}: is a file, not a directory")
+    elif _holds_a_run(directory) and not args.force:
+        raise _usage_error(args, f"{flag} {directory}: holds an earlier run ({', '.join(_holds_a_run(directory))}); "
+                                 "choose another directory, or add --force to overwrite it")
+    _writable(args, flag, directory)
+    return directory
+
+
+def output_file(args, flag: str, path: Path, *, force: bool) -> Path:
+    """A file the command will write, checked before the work: not a directory, writable, and not an
+    existing file unless `force`."""
+    if path.is_dir():
+        raise _usage_error(args, f"{flag} {path}: is a directory; give a file name, e.g. {path / 'metrics.json'}")
+    if path.exists() and not force:
+        raise _usage_error(args, f"{flag} {path}: exists (an earlier result); choose another name, or add "
+                                 "--force to overwrite it")
+    _writable(args, flag, path.parent)
+    return path
+
+
 def _write_json(path: Path, data: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
+
+
+def _describe(metrics: dict, args, scenario: Scenario, config: OnboardConfig) -> dict:
+    """The metrics with what produced them (`metrics.describe_runs`)."""
+    return describe_runs(metrics, scenario_file=str(args.scenario), scenario=to_mapping(scenario),
+                         config=to_mapping(config), code=code_revision())
 
 
 def _headline(metrics: dict) -> str:
@@ -108,30 +212,36 @@ def _failure_line(metrics: dict) -> str:
 
 
 def cmd_run(args) -> int:
+    from .kernels import prepared
     from .plots import plot_run   # matplotlib only when a picture is drawn
 
     scenario, config = _load(args)
+    controller = controller_name(scenario, args.controller, config)
+    run_seed = scenario.seed if args.seed is None else args.seed
+    out = output_dir(args, "--out", args.out, Path("out") / f"{scenario.name}-{controller}-seed{run_seed}")
+    prepared(scenario, config, controller)
     started = time.perf_counter()
-    result = run_episode(scenario, args.seed, args.controller, config)
+    result = run_episode(scenario, run_seed, controller, config)
     metrics = summarize([result.summary()], scenario.name, result.controller, result.seed,
                         time.perf_counter() - started)
-    _write_json(args.out / "metrics.json", metrics)
-    png = plot_run(result, args.out / "run.png")
+    _write_json(out / "metrics.json", _describe(metrics, args, scenario, config))
+    png = plot_run(result, out / "run.png")
     print(_headline(metrics))
     print(_failure_line(metrics))
-    print(f"wrote {args.out / 'metrics.json'} and {png}")
+    print(f"wrote {out / 'metrics.json'} and {png}")
     return 0
 
 
 def cmd_batch(args) -> int:
-    if args.runs < 1:
-        print("pacnav-sim batch: --runs must be >= 1", file=sys.stderr)
-        return 2
+    from .kernels import prepared
+
     scenario, config = _load(args)
+    output_file(args, "--json", args.json, force=args.force)
     workers = args.workers if args.workers > 0 else (os.cpu_count() or 1)
     seed = scenario.seed if args.seed is None else args.seed
+    prepared(scenario, config, args.controller)   # once here: the workers load the cache
     metrics = run_batch(scenario, args.runs, seed, args.controller, config, workers, not args.quiet)
-    _write_json(args.json, metrics)
+    _write_json(args.json, _describe(metrics, args, scenario, config))
     print(_headline(metrics))
     print(_failure_line(metrics))
     print(f"wrote {args.json}")
@@ -143,14 +253,21 @@ def cmd_sitl(args) -> int:
 
     from .sitl import run_sitl   # the full-stack bridge; imported only when asked for
 
+    scenario = load_scenario(args.scenario)
     config = load_config(args.config) if args.config else None
-    return int(run_sitl(args.scenario, args.spawn, args.out, flavour=Flavour(args.flavour), config=config,
+    run_seed = scenario.seed if args.seed is None else args.seed
+    out = output_dir(args, "--out", args.out, Path("out") / f"sitl-{scenario.name}-seed{run_seed}")
+    return int(run_sitl(args.scenario, args.spawn, out, flavour=Flavour(args.flavour), config=config,
                         seed=args.seed) or 0)
 
 
 def cmd_tune(args) -> int:
     from .tune import run_tune   # optuna only when tuning
 
+    if args.out.is_dir():
+        raise _usage_error(args, f"--out {args.out}: is a directory; give the file for the best config, e.g. "
+                                 f"{args.out / 'best.toml'}")
+    _writable(args, "--out", args.out.parent)
     return run_tune(args)
 
 

@@ -3,8 +3,12 @@ each drone), separation, clearance, why a failed run failed (`FAILURE_CLASSES`),
 losses, time without tracks and speed, computed from recorded trajectories by pure functions, and the
 metrics JSON whose keys `METRICS_KEYS` and `PER_RUN_KEYS` fix.
 
-Distances: `min_separation_m` is centre to centre between drones (bodies touch at 2·body radius);
-`min_tree_clearance_m` is from a drone's centre to the nearest trunk surface (touch at 1·body radius).
+Distances: `min_separation_m` is centre to centre between drones, in 3-D when the trajectory has
+heights (bodies are balls: they touch at 2·body radius, so a drone passing over a landed one does not
+collide); `min_tree_clearance_m` is horizontal, from a drone's centre to the nearest trunk surface (trunks
+are taller than the flight; touch at 1·body radius).
+
+The metrics JSON is versioned (`SCHEMA_VERSION`); the README's "Reading the metrics" lists its keys.
 """
 
 from __future__ import annotations
@@ -19,17 +23,23 @@ from scipy.cluster.hierarchy import fcluster, linkage
 
 from pacnav_onboard.core.compiled import kernel
 
-from .world import Forest
+from .world import Forest, uav_name
 
+#: 1: the keys of docs/design.md §7 and the failure analysis; 2: adds schema_version, clearer names beside
+#: ambiguous ones (per_drone_minute, sim_time_total_s), informed drones and arrival times by drone name,
+#: and (`describe_runs`) the inputs and the code revision
+SCHEMA_VERSION = 2
 METRICS_KEYS = (
     "scenario", "controller", "runs", "seed", "success_rate", "success_ci95", "time_to_goal_s", "collisions",
     "runs_with_collision", "min_separation_m", "min_tree_clearance_m", "target_switches_per_uav_min",
     "sim_time_s", "wall_time_s", "realtime_factor", "per_run", "failures", "arrived_fraction",
     "time_fraction", "target_losses_per_uav_min", "forced_switches_per_uav_min",
+    "schema_version", "sim_time_total_s", "target_switches_per_drone_minute", "target_losses_per_drone_minute",
+    "forced_switches_per_drone_minute",
 )
 PER_RUN_KEYS = ("seed", "success", "time_to_goal_s", "collisions", "min_separation_m", "min_tree_clearance_m",
                 "failure", "arrived_fraction", "arrival_time_s", "time_s", "target_losses",
-                "forced_switches")
+                "forced_switches", "drones", "informed_drones", "arrival_time_by_drone_s")
 
 # Why a failed run failed: the first class of `classify_failure`'s rules that applies, in this order.
 FAILURE_CLASSES = ("collision", "stragglers", "split", "stuck", "timeout_moving")
@@ -95,6 +105,7 @@ class RunSummary:
     time_s: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
     target_losses: tuple[int, ...] = ()
     forced_switches: tuple[int, ...] = ()
+    informed: tuple[int, ...] = ()   # the informed drones' indices
 
     def as_json(self) -> dict:
         o = self.outcome
@@ -107,7 +118,9 @@ class RunSummary:
                 "time_s": {k: list(v) for k, v in self.time_s.items()},
                 "target_losses": list(self.target_losses), "forced_switches": list(self.forced_switches),
                 "target_switches": self.target_switches, "sim_time_s": self.sim_time_s,
-                "wall_time_s": self.wall_time_s}
+                "wall_time_s": self.wall_time_s, "drones": self.drones,
+                "informed_drones": [uav_name(i) for i in self.informed],
+                "arrival_time_by_drone_s": {uav_name(i): t for i, t in enumerate(o.arrival_times_s)}}
 
 
 def _finite_or_none(x: float) -> float | None:
@@ -151,7 +164,8 @@ def separation_series(positions_m: np.ndarray) -> np.ndarray:
 
 
 def uav_collisions(times_s: np.ndarray, positions_m: np.ndarray, body_radius_m: float) -> list[CollisionEvent]:
-    """Onsets of body overlap (centre distance < 2·body radius) for every drone pair."""
+    """Onsets of body overlap (centre distance < 2·body radius, in as many dimensions as `positions_m`
+    (T, N, 2 or 3) has) for every drone pair; each event is placed at the pair's horizontal midpoint."""
     t, n = positions_m.shape[:2]
     if n < 2:
         return []
@@ -160,7 +174,7 @@ def uav_collisions(times_s: np.ndarray, positions_m: np.ndarray, body_radius_m: 
     overlap = np.vstack([pair_distances(positions_m, k, k + step) < 2 * body_radius_m for k in range(0, t, step)])
     ticks, pairs = rising_edges(overlap)
     return [CollisionEvent(float(times_s[k]), "uav_uav", int(i[p]), int(j[p]),
-                           tuple(map(float, 0.5 * (positions_m[k, i[p]] + positions_m[k, j[p]]))))
+                           tuple(map(float, 0.5 * (positions_m[k, i[p], :2] + positions_m[k, j[p], :2]))))
             for k, p in zip(ticks, pairs)]
 
 
@@ -268,15 +282,17 @@ def followed_drones(positions_m: np.ndarray, target_offsets_m: np.ndarray) -> np
 
 def analyse_run(times_s: np.ndarray, positions_m: np.ndarray, forest: Forest, goal_m, arrival_radius_m: float,
                 body_radius_m: float, timeout_s: float, split_distance_m: float = 15.0) -> RunOutcome:
-    """Everything a run measured, from its trajectory: positions (T, N, 2) in the world frame at
-    `times_s` (T,). Success: all drones within the arrival radius no later than the timeout, and no
+    """Everything a run measured, from its trajectory: positions (T, N, 3), or (T, N, 2) without heights,
+    in the world frame at `times_s` (T,). Drone-to-drone distances are 3-D when heights are given; trunks,
+    arrival and the failure classes are judged horizontally. Success: all drones within the arrival radius no later than the timeout, and no
     collision of any kind during the run. A drone arrived when it first entered the radius, at or before
     the timeout; a failed run gets its class (`classify_failure`, groups linked at `split_distance_m`,
     the scenario's detection range: its default 15 m here)."""
     times_s = np.asarray(times_s, dtype=float)
-    positions_m = np.asarray(positions_m, dtype=float)[..., :2]
+    bodies_m = np.asarray(positions_m, dtype=float)
+    positions_m = bodies_m[..., :2]
     clearance = tree_clearance_series(forest, positions_m)
-    events = sorted(uav_collisions(times_s, positions_m, body_radius_m)
+    events = sorted(uav_collisions(times_s, bodies_m, body_radius_m)
                     + tree_collisions(times_s, positions_m, clearance, body_radius_m), key=lambda e: e.t_s)
     arrived = arrival_time(times_s, positions_m, goal_m, arrival_radius_m)
     if arrived is not None and arrived > timeout_s + 1e-9:
@@ -287,7 +303,7 @@ def analyse_run(times_s: np.ndarray, positions_m: np.ndarray, forest: Forest, go
     failure = None if success else classify_failure(
         times_s, positions_m, np.array([t is not None for t in drone_times]), bool(events), split_distance_m)
     return RunOutcome(success=success, time_to_goal_s=arrived,
-                      collisions=tuple(events), min_separation_m=float(separation_series(positions_m).min()),
+                      collisions=tuple(events), min_separation_m=float(separation_series(bodies_m).min()),
                       min_tree_clearance_m=float(clearance.min()) if clearance.size else math.inf,
                       arrival_times_s=tuple(drone_times), failure=failure)
 
@@ -300,7 +316,9 @@ def summarize(runs: Sequence[RunSummary], scenario: str, controller: str, seed: 
     class, `arrived_fraction` is the mean over runs of the fraction of drones that arrived,
     `time_fraction` the share of all drone time spent in each recorded condition (e.g. `no_track`). `wall_time_s` is the elapsed time of the
     whole batch, so with several workers `realtime_factor` (= sim_time_s / wall_time_s) is the batch's
-    throughput; `realtime_factor_per_core` divides by the summed per-run wall times instead."""
+    throughput; `realtime_factor_per_core` divides by the summed per-run wall times instead.
+    `sim_time_s` (a §7 key) is the sum over runs, as `sim_time_total_s` says; the `_per_uav_min` keys
+    have `_per_drone_minute` twins with the same values."""
     successes = [r for r in runs if r.outcome.success]
     times = np.array([r.outcome.time_to_goal_s for r in successes], dtype=float)
     sim_time = float(sum(r.sim_time_s for r in runs))
@@ -308,7 +326,11 @@ def summarize(runs: Sequence[RunSummary], scenario: str, controller: str, seed: 
     core_time = sum(r.wall_time_s for r in runs)
     separations = [r.outcome.min_separation_m for r in runs]
     clearances = [r.outcome.min_tree_clearance_m for r in runs]
+    switches = sum(r.target_switches for r in runs) / uav_minutes if uav_minutes else 0.0
+    losses = sum(sum(r.target_losses) for r in runs) / uav_minutes if uav_minutes else 0.0
+    forced = sum(sum(r.forced_switches) for r in runs) / uav_minutes if uav_minutes else 0.0
     metrics = {
+        "schema_version": SCHEMA_VERSION,
         "scenario": scenario,
         "controller": controller,
         "runs": len(runs),
@@ -322,8 +344,10 @@ def summarize(runs: Sequence[RunSummary], scenario: str, controller: str, seed: 
         "runs_with_collision": sum(bool(r.outcome.collisions) for r in runs),
         "min_separation_m": _finite_or_none(min(separations, default=math.inf)),
         "min_tree_clearance_m": _finite_or_none(min(clearances, default=math.inf)),
-        "target_switches_per_uav_min": sum(r.target_switches for r in runs) / uav_minutes if uav_minutes else 0.0,
+        "target_switches_per_uav_min": switches,
+        "target_switches_per_drone_minute": switches,
         "sim_time_s": sim_time,
+        "sim_time_total_s": sim_time,
         "wall_time_s": float(wall_time_s),
         "realtime_factor": sim_time / wall_time_s if wall_time_s > 0 else None,
         "realtime_factor_per_core": sim_time / core_time if core_time > 0 else None,
@@ -331,9 +355,18 @@ def summarize(runs: Sequence[RunSummary], scenario: str, controller: str, seed: 
         "arrived_fraction": float(np.mean([r.outcome.arrived_fraction for r in runs])) if runs else 0.0,
         "time_fraction": {c: sum(sum(r.time_s.get(c, ())) for r in runs) / (60.0 * uav_minutes) if uav_minutes else 0.0
                           for c in sorted({c for r in runs for c in r.time_s})},
-        "target_losses_per_uav_min": sum(sum(r.target_losses) for r in runs) / uav_minutes if uav_minutes else 0.0,
-        "forced_switches_per_uav_min": (sum(sum(r.forced_switches) for r in runs) / uav_minutes
-                                        if uav_minutes else 0.0),
+        "target_losses_per_uav_min": losses,
+        "target_losses_per_drone_minute": losses,
+        "forced_switches_per_uav_min": forced,
+        "forced_switches_per_drone_minute": forced,
         "per_run": [r.as_json() for r in runs],
     }
     return metrics
+
+
+def describe_runs(metrics: dict, *, scenario_file: str, scenario: dict, config: dict, code: dict) -> dict:
+    """`metrics` with what produced them: the scenario file and its every setting, the onboard config the
+    drones started from (before the scenario's [planner] overrides and each informed drone's goal), and
+    the code revision (`pacnav_onboard.code_revision`)."""
+    return {**metrics, "inputs": {"scenario_file": scenario_file, "scenario": scenario, "onboard_config": config},
+            "code": code}

@@ -1,9 +1,12 @@
 """Pictures of one run (matplotlib, Agg backend: no display needed).
 
-Left: the forest, every drone's trajectory (informed drones drawn thicker, with a star at the start),
-the goal and its arrival circle, collision marks, and who followed whom at a few instants (an arrow from
-each follower to the drone it followed, `RunResult.followed`). Right: each drone's distance to the goal and the
-swarm's minimum separation over time, with the body-contact line and the collision times.
+Left: the forest, every drone's trajectory named at its end (informed drones drawn thicker, with a star
+at the start; the end marker filled if the drone arrived, hollow if not), the goal and its arrival
+circle, collision marks, and who followed whom at a few instants (an arrow from each follower to the
+drone it followed, `RunResult.followed`). Beside it, outside the arena, a legend naming every drone
+with its arrival time, and one explaining the symbols. The title says how the run ended and how many
+drones arrived. Right: each drone's distance to the goal and the swarm's minimum separation over time,
+with the body-contact line and the collision times.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
 from .metrics import separation_series  # noqa: E402
 from .runner import RunResult  # noqa: E402
+from .world import uav_name  # noqa: E402
 
 
 FOLLOW_INSTANTS = (0.2, 0.4, 0.6, 0.8)   # fractions of the run at which the arrows are drawn
@@ -28,15 +32,21 @@ FOLLOW_INSTANTS = (0.2, 0.4, 0.6, 0.8)   # fractions of the run at which the arr
 
 def _outcome_text(result: RunResult) -> str:
     o = result.outcome
+    arrived = f"{sum(t is not None for t in o.arrival_times_s)} of {len(o.arrival_times_s)} drones arrived"
     if o.success:
-        head = f"success in {o.time_to_goal_s:.1f} s"
+        head = f"success in {o.time_to_goal_s:.1f} s: {arrived}"
     elif o.time_to_goal_s is not None:
-        head = f"arrived in {o.time_to_goal_s:.1f} s but collided"
+        head = f"all arrived in {o.time_to_goal_s:.1f} s but collided"
     else:
-        head = f"failed ({o.failure}): no arrival within {result.sim_time_s:.0f} s"
-    arrived = sum(t is not None for t in o.arrival_times_s)
-    return (f"{result.scenario} · {result.controller} · seed {result.seed}: {head} · "
-            f"{arrived}/{len(o.arrival_times_s)} arrived · collisions {o.uav_uav} UAV–UAV, {o.uav_tree} UAV–tree")
+        head = f"failed ({o.failure}): {arrived} within {result.sim_time_s:.0f} s"
+    return (f"{result.scenario} · {result.controller} · seed {result.seed}\n{head} · "
+            f"collisions {o.uav_uav} UAV–UAV, {o.uav_tree} UAV–tree")
+
+
+def _drone_label(result: RunResult, i: int) -> str:
+    arrived = result.outcome.arrival_times_s[i] if result.outcome.arrival_times_s else None
+    informed = " (informed)" if result.world.informed[i] else ""
+    return f"{uav_name(i)}{informed}: " + ("not arrived" if arrived is None else f"arrived at {arrived:.0f} s")
 
 
 def _draw_following(ax, result: RunResult, colours) -> None:
@@ -61,12 +71,21 @@ def plot_run(result: RunResult, path: str | Path) -> Path:
     """Write the two-panel PNG of `result` to `path` and return the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    fig = run_figure(result)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def run_figure(result: RunResult) -> plt.Figure:
+    """The two-panel figure of `result` (the module docstring says what it shows)."""
     world, forest = result.world, result.world.forest
     positions, times = result.positions_world_m, result.times_s
     n = positions.shape[1]
     colours = plt.cm.turbo(np.linspace(0.05, 0.95, n))
+    arrived = [t is not None for t in result.outcome.arrival_times_s] or [False] * n
 
-    fig = plt.figure(figsize=(15, 6.5), constrained_layout=True)
+    fig = plt.figure(figsize=(17, 7.5), constrained_layout=True)
     grid = fig.add_gridspec(2, 2, width_ratios=(2.2, 1))
     ax = fig.add_subplot(grid[:, 0])
     ax.add_collection(PatchCollection([Circle(c, r) for c, r in zip(forest.centers_m, forest.radii_m)],
@@ -74,14 +93,24 @@ def plot_run(result: RunResult, path: str | Path) -> Path:
     ax.add_patch(Circle(world.goal_m, result.arrival_radius_m, fill=False, linestyle="--", color="green",
                         label=f"arrival radius {result.arrival_radius_m:.1f} m"))
     ax.plot(*world.goal_m, marker="*", markersize=18, color="green", linestyle="none", label="goal")
+    drones = []
     for i in range(n):
         informed = bool(world.informed[i])
-        ax.plot(positions[:, i, 0], positions[:, i, 1], color=colours[i], linewidth=2.4 if informed else 1.0)
-        ax.plot(*positions[0, i], marker="*" if informed else "o", markersize=11 if informed else 4,
-                color=colours[i], markeredgecolor="black", markeredgewidth=0.6, linestyle="none")
-        ax.plot(*positions[-1, i], marker="s", markersize=4, color=colours[i], linestyle="none")
-    ax.plot([], [], color="grey", linewidth=2.4, marker="*", markersize=10, label="informed drone (start ★)")
-    ax.plot([], [], color="grey", linewidth=1.0, marker="o", markersize=4, label="uninformed drone (start ●)")
+        line, = ax.plot(positions[:, i, 0], positions[:, i, 1], color=colours[i], linewidth=2.4 if informed else 1.0,
+                        marker="*" if informed else "o", markevery=[0], markersize=11 if informed else 4,
+                        markeredgecolor="black", markeredgewidth=0.6, label=_drone_label(result, i))
+        drones.append(line)
+        ax.plot(*positions[-1, i], marker="s", markersize=6, color=colours[i], linestyle="none",
+                markerfacecolor=colours[i] if arrived[i] else "white", markeredgewidth=1.5)
+        ax.annotate(uav_name(i), positions[-1, i], xytext=(4, 4), textcoords="offset points", fontsize=7,
+                    color="black", zorder=6, bbox=dict(boxstyle="round,pad=0.1", fc=colours[i], alpha=0.5, lw=0))
+    ax.plot([], [], color="grey", linewidth=2.4, marker="*", markersize=10, markeredgecolor="black",
+            label="informed drone (knows the goal), start ★")
+    ax.plot([], [], color="grey", linewidth=1.0, marker="o", markersize=4, markeredgecolor="black",
+            label="uninformed drone, start ●")
+    ax.plot([], [], color="grey", marker="s", markersize=6, linestyle="none", label="end, arrived ■")
+    ax.plot([], [], color="grey", marker="s", markersize=6, markerfacecolor="white", markeredgewidth=1.5,
+            linestyle="none", label="end, not arrived □")
     for kind, label, marker, colour in (("uav_uav", "UAV–UAV", "x", "red"), ("uav_tree", "UAV–tree", "X", "magenta")):
         events = [e for e in result.outcome.collisions if e.kind == kind]
         if events:
@@ -102,7 +131,10 @@ def plot_run(result: RunResult, path: str | Path) -> Path:
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
     ax.set_title(_outcome_text(result), fontsize=10)
-    ax.legend(loc="upper left", fontsize=8, framealpha=0.85)
+    symbols = [h for h in ax.get_legend_handles_labels()[0] if h not in drones]
+    ax.add_artist(ax.legend(handles=drones, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,
+                            title="drones (trunks: brown)", title_fontsize=8, borderaxespad=0))
+    ax.legend(handles=symbols, loc="lower left", bbox_to_anchor=(1.01, 0.0), fontsize=8, borderaxespad=0)
 
     distance = np.linalg.norm(positions - world.goal_m, axis=2)
     ax_goal = fig.add_subplot(grid[0, 1])
@@ -114,7 +146,7 @@ def plot_run(result: RunResult, path: str | Path) -> Path:
     ax_goal.grid(alpha=0.3)
 
     ax_sep = fig.add_subplot(grid[1, 1], sharex=ax_goal)
-    ax_sep.plot(times, separation_series(positions), color="black", linewidth=1, label="min separation")
+    ax_sep.plot(times, separation_series(result.bodies_world_m), color="black", linewidth=1, label="min separation")
     ax_sep.axhline(2 * result.body_radius_m, color="red", linestyle="--", linewidth=1, label="bodies touch")
     for e in result.outcome.collisions:
         ax_sep.axvline(e.t_s, color="red" if e.kind == "uav_uav" else "magenta", alpha=0.5, linewidth=1)
@@ -123,7 +155,4 @@ def plot_run(result: RunResult, path: str | Path) -> Path:
     ax_sep.set_ylim(bottom=0)
     ax_sep.legend(fontsize=8)
     ax_sep.grid(alpha=0.3)
-
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig

@@ -5,7 +5,7 @@ local frame (origin at its take-off point, plus odometry drift when configured),
 its scans. Informed drones get the goal in their own local frame. No ground truth reaches a pipeline.
 
 Per tick of `run.dt_s`: sensors that are due fire (each at its own rate), every pipeline steps once, the
-fleet's dynamics advance. The trajectory is recorded in a preallocated array; collisions, separation,
+fleet's dynamics advance. The trajectory (with heights) is recorded in a preallocated array; collisions, separation,
 clearance, arrival and the failure class are measured afterwards from it (`metrics.analyse_run`). Each
 pipeline's diagnostics go to a `recorder.PipelineRecorder` (time without tracks, target switches and
 losses, where each target was). The episode ends when every drone is within the arrival radius of the
@@ -65,6 +65,14 @@ class RunResult:
     time_s: dict = dataclasses.field(default_factory=dict)   # condition → per-drone seconds
     target_losses: np.ndarray | None = None                  # (N,) per drone
     forced_switches: np.ndarray | None = None                # (N,) per drone
+    heights_m: np.ndarray | None = None                      # (T, N) world-frame heights, None if not recorded
+
+    @property
+    def bodies_world_m(self) -> np.ndarray:
+        """(T, N, 3) positions with heights, or (T, N, 2) without: what drone-to-drone distances use."""
+        if self.heights_m is None:
+            return self.positions_world_m
+        return np.concatenate([self.positions_world_m, self.heights_m[..., None]], axis=2)
 
     def followed(self, ticks) -> np.ndarray:
         """(len(ticks), N) who followed whom at these ticks (`metrics.followed_drones`), −1 for none."""
@@ -78,7 +86,8 @@ class RunResult:
     def summary(self) -> RunSummary:
         losses, forced = (() if v is None else tuple(v.tolist()) for v in (self.target_losses, self.forced_switches))
         return RunSummary(self.seed, self.outcome, len(self.world.informed), int(self.target_switches.sum()),
-                          self.sim_time_s, self.wall_time_s, self.time_s, losses, forced)
+                          self.sim_time_s, self.wall_time_s, self.time_s, losses, forced,
+                          tuple(np.flatnonzero(self.world.informed).tolist()))
 
 
 def drone_config(base: OnboardConfig, scenario: Scenario, world: World, drone: int,
@@ -132,8 +141,8 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
     dt = scenario.run.dt_s
     ticks = int(math.ceil(scenario.run.timeout_s / dt - 1e-9))
     times = np.arange(ticks + 1) * dt
-    trajectory = np.empty((ticks + 1, n, 2))
-    trajectory[0] = fleet.positions_world_m[:, :2]
+    trajectory = np.empty((ticks + 1, n, 3))
+    trajectory[0] = fleet.positions_world_m
     recorder = PipelineRecorder(n, ticks + 1, dt)
     world_step = WorldStep(scenario, world, params, detect_rng=detect_rng, lidar_rng=lidar_rng,
                            odometry_rng=odometry_rng)
@@ -166,7 +175,7 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
             probe(world, t, positions, yaws, fleet.local_positions_enu_m(), diagnostics)
         frames = no_detections
         fleet = world_step.advance(fleet, commands, yaw_commands, dt)
-        trajectory[k + 1] = fleet.positions_world_m[:, :2]
+        trajectory[k + 1] = fleet.positions_world_m
         if first_arrival(trajectory[k + 1:k + 2], goal, radius) == 0:
             last = k + 1
             break
@@ -175,9 +184,9 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
     outcome = analyse_run(times, trajectory, world.forest, goal, radius, scenario.swarm.body_radius_m,
                           scenario.run.timeout_s, scenario.sensors.detections.range_m)
     return RunResult(scenario.name, controller, seed, world, radius, scenario.swarm.body_radius_m, times,
-                     trajectory, recorder.switches, outcome, time.perf_counter() - started,
+                     trajectory[..., :2], recorder.switches, outcome, time.perf_counter() - started,
                      recorder.target_offsets_m[:last + 1], recorder.times(), recorder.losses,
-                     recorder.forced_switches)
+                     recorder.forced_switches, trajectory[..., 2])
 
 
 def run_summary(seed: int, scenario: Scenario, controller: str | None = None,

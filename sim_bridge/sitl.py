@@ -58,6 +58,7 @@ from pacnav_onboard.config.settings import OnboardConfig
 
 from .emulator.udp import EmulatorServer, EndpointConfig, sitl_endpoint
 from .emulator.vehicle import VehicleEmulator
+from .kernels import announced
 from .sitl_config import (
     ZENOH_PORT, SitlPorts, SitlVehicle, choose_ports, load_world, uav_name, vehicles_of, write_service_configs,
 )
@@ -81,6 +82,7 @@ class _Run:
     stop_timeout_s: float
     sensor_rngs: list
     base_config: OnboardConfig | None
+    scenario_path: Path
     started_wall_s: float = dataclasses.field(default_factory=time.perf_counter)
     interrupted: str | None = None
     problems: list[str] = dataclasses.field(default_factory=list)
@@ -111,10 +113,11 @@ def run_sitl(scenario_path: str | Path, spawn: bool = False, out_dir: str | Path
         # Compile the pipeline's kernels once here, into the cache the services load, rather than in
         # every service at once against the start-up bound (a machine's first run compiles for ~15 s).
         started = time.monotonic()
-        warm_up(config or OnboardConfig())
+        with announced():
+            warm_up(config or OnboardConfig())
         print(f"sitl: pipeline kernels ready in {time.monotonic() - started:.1f} s", flush=True)
     run = _Run(scenario, world, ports, flavour, out, spawn, rate_hz, startup_timeout_s, stop_timeout_s,
-               sensor_rngs, config)
+               sensor_rngs, config, Path(scenario_path))
     return asyncio.run(_main(run))
 
 
@@ -282,7 +285,10 @@ async def _supervise(run: _Run, sim, ticker: asyncio.Task, stop: asyncio.Event, 
 
 
 def _report(run: _Run, sim, watch, services: list[ServiceProcess]) -> int:
-    from .metrics import RunSummary, analyse_run, summarize
+    from pacnav_onboard import code_revision
+    from pacnav_onboard.config.schema import to_mapping
+
+    from .metrics import RunSummary, analyse_run, describe_runs, summarize
     from .plots import plot_run
     from .runner import RunResult
     from .sitl_swarm import EpisodeEnd
@@ -308,11 +314,15 @@ def _report(run: _Run, sim, watch, services: list[ServiceProcess]) -> int:
     wall_s = time.perf_counter() - run.started_wall_s
     sim_time_s = max(float(times[-1]), 0.0) if episode.start_s is not None else 0.0
     switches = np.array([watch.switches[u] for u in watch.uavs], dtype=np.int64)
-    summary = RunSummary(scenario.seed, outcome, scenario.swarm.count, int(switches.sum()), sim_time_s, wall_s)
-    metrics = summarize([summary], scenario.name, "pacnav", scenario.seed, wall_s)
+    summary = RunSummary(scenario.seed, outcome, scenario.swarm.count, int(switches.sum()), sim_time_s, wall_s,
+                         informed=tuple(np.flatnonzero(world.informed).tolist()))
+    metrics = describe_runs(summarize([summary], scenario.name, "pacnav", scenario.seed, wall_s),
+                            scenario_file=str(run.scenario_path), scenario=to_mapping(scenario),
+                            config=to_mapping(run.base_config or OnboardConfig()), code=code_revision())
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")
     result = RunResult(scenario.name, "pacnav (sitl)", scenario.seed, world, scenario.arrival_radius_m,
-                       scenario.swarm.body_radius_m, times, positions, switches, outcome, wall_s)
+                       scenario.swarm.body_radius_m, times, positions[..., :2], switches, outcome, wall_s,
+                       heights_m=positions[..., 2])
     png = plot_run(result, out / "run.png")
 
     ok = not run.problems

@@ -12,7 +12,10 @@ from pathlib import Path
 
 
 from drivers.autopilot import Flavour
+from pacnav_onboard.config.schema import SettingsError
 from pacnav_onboard.config.settings import OnboardConfig
+
+from .world import uav_name
 
 ZENOH_PORT = 7447
 
@@ -48,10 +51,6 @@ def load_vehicles(scenario_path: str | Path) -> list[SitlVehicle]:
     """The drones of a scenario, on the ground at their start points, facing as the scenario says.
     The one place that reads the world, so the SITL lays vehicles out as the in-process simulator does."""
     return vehicles_of(load_world(scenario_path)[1])
-
-
-def uav_name(instance: int) -> str:
-    return f"uav{instance + 1}"
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -106,6 +105,10 @@ def choose_ports(wanted: SitlPorts, *, spawn: bool, rng: random.Random | None = 
     rng = rng or random.Random()
     ports = wanted
     n, host = wanted.count, wanted.host
+    if not spawn and not _udp_block_free(ports.bind_base, n, host):
+        raise SettingsError([f"UDP ports {ports.bind_base}..{ports.bind_base + n - 1} of the vehicles are in use "
+                             "(another SITL running?): stop it, or add --spawn to fly on free ports"],
+                            "pacnav-sim sitl")
     if spawn and not (_udp_block_free(ports.target_base, n, host) and _udp_block_free(ports.bind_base, n, host)):
         for _ in range(200):
             base = rng.randrange(20000, 30000 - 2 * n)

@@ -7,7 +7,7 @@ Per world tick (real time, `rate_hz`, 50 Hz by default) `SwarmWorld.step`:
   2. advances the whole fleet with `world_step.WorldStep` (the in-process simulator's dynamics, the
      scenario's [dynamics]), in sub-steps of at most `max_substep_s` when the loop was late,
   3. hands every emulator its stepped vehicle back (`set_state`: the ground stops it),
-  4. records the horizontal positions (the trajectory the metrics and the plot are computed from),
+  4. records the positions (the trajectory the metrics and the plot are computed from),
   5. fires the detection and LiDAR sensors that are due (`WorldStep.sense`, as the in-process
      simulator does) on the true positions, stamped with the UNIX capture time the services judge
      staleness by,
@@ -120,7 +120,7 @@ class SwarmWorld:
                                      odometry_rng=odometry_rng)
         self.max_substep_s, self.max_step_s = max_substep_s, max_step_s
         self.times_s: list[float] = []
-        self.positions_xy_m: list[np.ndarray] = []
+        self.positions_m: list[np.ndarray] = []
         self.recording = True
         self.ticks = 0
         self.late_ticks = 0          # ticks that needed sub-steps (the loop was late)
@@ -139,7 +139,7 @@ class SwarmWorld:
     def _record(self, t_s: float) -> None:
         if self.recording:
             self.times_s.append(t_s)
-            self.positions_xy_m.append(self._fleet().positions_world_m[:, :2])
+            self.positions_m.append(self._fleet().positions_world_m.copy())
 
     def step(self, now_s: float, dt_s: float, stamp_s: float) -> SensorOutput:
         """Advance the world to `now_s` (the emulators' clock) by `dt_s`; `stamp_s` is the UNIX time the
@@ -179,11 +179,11 @@ class SwarmWorld:
         self.recording = False
 
     def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
-        """(times (T,), positions (T, N, 2)) on the episode clock: 0 = every drone airborne (negative
-        during take-off); on the world clock if the episode clock never started."""
+        """(times (T,), positions (T, N, 3)) in the world frame on the episode clock: 0 = every drone
+        airborne (negative during take-off); on the world clock if the episode clock never started."""
         times = np.asarray(self.times_s, dtype=float)
         offset = self.episode.start_s if self.episode.start_s is not None else 0.0
-        return times - offset, np.asarray(self.positions_xy_m, dtype=float).reshape(len(times), self.count, 2)
+        return times - offset, np.asarray(self.positions_m, dtype=float).reshape(len(times), self.count, 3)
 
 
 class TelemetryWatch:

@@ -18,6 +18,11 @@ START_JITTER_FRACTION = 0.15   # of spacing_m, per axis (SwarmSpec validates bod
 START_POINT_CLEARANCE_M = 1.0  # trunks are also kept this far from every start point, so large swarms start free
 
 
+def uav_name(instance: int) -> str:
+    """Drone `instance`'s (0-based) name in reports, plots and the SITL's key expressions: uav1, uav2, ..."""
+    return f"uav{instance + 1}"
+
+
 @dataclass(frozen=True, eq=False)
 class Forest:
     """Trunks as circles, with a KD-tree over their centres for range-limited queries."""

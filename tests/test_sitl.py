@@ -160,8 +160,9 @@ def test_world_steps_the_emulated_vehicles_lock_step_and_fires_the_sensors_at_th
     assert frames == scans == 11                           # 10 Hz from the first tick: t = 0.02, 0.1 … 1.0
     assert stamps[1] == pytest.approx(1000.1)              # stamped with the capture time given
     times, positions = sim.trajectory()
-    assert positions.shape == (51, 4, 2) and times[-1] == pytest.approx(1.0)
-    np.testing.assert_allclose(positions[-1], world.start_positions_m)    # disarmed on the ground: still
+    assert positions.shape == (51, 4, 3) and times[-1] == pytest.approx(1.0)
+    np.testing.assert_allclose(positions[-1, :, :2], world.start_positions_m)    # disarmed on the ground: still
+    np.testing.assert_allclose(positions[-1, :, 2], 0.0)
 
 
 def test_world_flies_what_the_emulated_autopilot_commands_and_the_clock_starts_when_all_are_up():
@@ -184,7 +185,8 @@ def test_world_flies_what_the_emulated_autopilot_commands_and_the_clock_starts_w
     times, positions = sim.trajectory()
     assert times[-1] == pytest.approx(t + 0.5 - sim.episode.start_s)
     assert times[0] < 0 < times[-1]                        # take-off is before the clock's zero
-    np.testing.assert_allclose(positions[-1], start, atol=0.05)   # holding
+    np.testing.assert_allclose(positions[-1, :, :2], start, atol=0.05)   # holding
+    assert np.all(positions[-1, :, 2] >= 1.7)                             # at the take-off height
 
 
 def test_telemetry_watch_counts_target_switches_as_the_pipeline_does():

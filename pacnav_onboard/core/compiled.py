@@ -14,7 +14,11 @@ agree.
 
 from __future__ import annotations
 
+import contextlib
+from typing import Callable, Iterator
+
 import numba
+from numba.core import event
 
 
 #: Every kernel, for `pipeline.warm_up`'s test that it leaves nothing to compile in flight.
@@ -26,3 +30,25 @@ def kernel(function):
     compiled = numba.njit(cache=True, nogil=True)(function)
     KERNELS.append(compiled)
     return compiled
+
+
+class _CompileListener(event.Listener):
+    def __init__(self, on_compile: Callable[[str], None]) -> None:
+        self.on_compile = on_compile
+
+    def on_start(self, started: event.Event) -> None:
+        dispatcher = started.data["dispatcher"]
+        if any(dispatcher is k for k in KERNELS):   # not numba's own helpers, which compile on the way
+            self.on_compile(dispatcher.py_func.__qualname__)
+
+    def on_end(self, ended: event.Event) -> None:
+        pass
+
+
+@contextlib.contextmanager
+def compiling(on_compile: Callable[[str], None]) -> Iterator[None]:
+    """While inside, call `on_compile(name)` as each of `KERNELS` starts compiling in this process: only a
+    kernel that is not in the on-disk cache compiles (a first run on a machine, or after an edit), so
+    a shell can say why it is slow. Loading from the cache calls nothing."""
+    with event.install_listener("numba:compile", _CompileListener(on_compile)):
+        yield
