@@ -5,7 +5,9 @@ config/scenarios/demo.toml); about a minute in real time.
 
     python -m sim_bridge.demo [--seed S] [--out DIR] [--in-process]
 
-`--in-process` flies the same scenario in the lock-step simulator instead (a few seconds).
+`--in-process` flies the same scenario in the lock-step simulator instead: a few seconds once the
+kernels are compiled; the first run on a machine (or after an edit) compiles them first, 20-40 s on
+2 cores, and says so.
 Exit status: the SITL's (0 when every process behaved), 2 for an invalid scenario.
 """
 
@@ -30,12 +32,16 @@ def _summary(metrics: dict) -> str:
 
 
 def _in_process(seed: int | None, out: Path) -> int:
+    from pacnav_onboard.config.settings import OnboardConfig
+
+    from .kernels import prepared
     from .metrics import summarize
     from .plots import plot_run
     from .runner import run_episode
     from .scenario import load_scenario
 
     scenario = load_scenario(DEMO)
+    prepared(scenario, OnboardConfig())
     result = run_episode(scenario, seed)
     metrics = summarize([result.summary()], scenario.name, result.controller, result.seed, result.wall_time_s)
     out.mkdir(parents=True, exist_ok=True)
@@ -54,7 +60,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sim_bridge.demo", description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, help="seed (default: the scenario's)")
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory (default: out/demo)")
-    parser.add_argument("--in-process", action="store_true", help="the lock-step simulator instead of the full stack")
+    parser.add_argument("--in-process", action="store_true",
+                        help="the lock-step simulator instead of the full stack: seconds, but the first run on a "
+                             "machine compiles the kernels first (20-40 s on 2 cores)")
     args = parser.parse_args(argv)
 
     from pacnav_onboard.config.schema import SettingsError

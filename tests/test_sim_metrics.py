@@ -2,14 +2,16 @@
 separation, clearance, the failure classes at their thresholds, who followed whom, and the batch metrics
 JSON with every docs/design.md §7 key; Wilson interval numbers."""
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
 from sim_bridge.metrics import (
-    METRICS_KEYS, PER_RUN_KEYS, STUCK_WINDOW_S, RunOutcome, RunSummary, analyse_run, arrival_time, classify_failure,
-    followed_drones, group_count, path_speeds_m_s, rising_edges, separation_series, summarize, wilson_interval,
+    METRICS_KEYS, PER_RUN_KEYS, SCHEMA_VERSION, STUCK_WINDOW_S, RunOutcome, RunSummary, analyse_run, arrival_time,
+    classify_failure, describe_runs, followed_drones, group_count, path_speeds_m_s, rising_edges, separation_series,
+    summarize, wilson_interval,
 )
 from sim_bridge.world import Forest
 
@@ -266,3 +268,34 @@ def test_summarize_counts_failures_arrivals_and_per_drone_tallies():
     assert m["per_run"][1]["time_s"] == {"no_track": [0.0, 12.0]} and m["per_run"][1]["target_losses"] == [0, 2]
     assert m["per_run"][1]["forced_switches"] == [1, 1]
     json.dumps(m, allow_nan=False)
+
+
+def test_a_drone_above_a_landed_one_is_no_collision_in_3d():
+    times = np.arange(4) * 0.1
+    landed = np.zeros((4, 2, 3))
+    landed[:, 1, 2] = [2.0, 1.0, 0.4, 2.0]         # drone 1 descends over drone 0 (on the ground) and climbs away
+    out = analyse_run(times, landed, NO_TREES, (50, 50), 1.0, BODY, 10.0)
+    assert [(e.t_s, e.position_m) for e in out.collisions] == [(pytest.approx(0.2), (0.0, 0.0))]   # only at 0.4 m
+    assert out.min_separation_m == pytest.approx(0.4)
+    landed[2, 1, 2] = 0.6
+    assert analyse_run(times, landed, NO_TREES, (50, 50), 1.0, BODY, 10.0).collisions == ()
+    assert len(analyse_run(times, landed[..., :2], NO_TREES, (50, 50), 1.0, BODY, 10.0).collisions) == 1   # 2-D: all touch
+
+
+def test_summarize_gives_clear_names_beside_the_contract_keys_and_names_each_drone():
+    runs = [summary(0, True, 40.0, switches=12, sim=60.0), summary(1, False, sim=30.0)]
+    runs[1] = dataclasses.replace(runs[1], informed=(0, 3), outcome=dataclasses.replace(
+        runs[1].outcome, arrival_times_s=(12.5, None, None, 20.0)))
+    m = summarize(runs, "forest", "pacnav", 0, wall_time_s=1.0)
+    assert m["schema_version"] == SCHEMA_VERSION == 2
+    assert m["sim_time_total_s"] == m["sim_time_s"] == 90.0
+    for old in ("target_switches", "target_losses", "forced_switches"):
+        assert m[f"{old}_per_drone_minute"] == m[f"{old}_per_uav_min"]
+    assert m["target_switches_per_drone_minute"] == pytest.approx(12 / (10 * 90 / 60))
+    assert m["per_run"][1]["informed_drones"] == ["uav1", "uav4"]
+    assert m["per_run"][1]["arrival_time_by_drone_s"] == {"uav1": 12.5, "uav2": None, "uav3": None, "uav4": 20.0}
+    described = describe_runs(m, scenario_file="f.toml", scenario={"name": "forest"}, config={"planner": {}},
+                              code={"sources_digest": "x"})
+    assert described["inputs"] == {"scenario_file": "f.toml", "scenario": {"name": "forest"},
+                                   "onboard_config": {"planner": {}}}
+    assert described["code"] == {"sources_digest": "x"} and described["per_run"] == m["per_run"]

@@ -1,0 +1,45 @@
+"""The run plot explains itself: every drone named (legend and path end), informed drones marked, the end
+markers and symbols explained, the arrival count in the title, the legends outside the arena."""
+
+import dataclasses
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import pytest
+
+from sim_bridge.plots import run_figure
+from sim_bridge.runner import run_episode
+from sim_bridge.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def failed_run():
+    scenario = load_scenario(ROOT / "config" / "scenarios" / "small.toml")
+    short = dataclasses.replace(scenario, run=dataclasses.replace(scenario.run, timeout_s=3.0))
+    result = run_episode(short, 0)
+    assert not result.outcome.success
+    return result
+
+
+def test_every_drone_is_named_with_its_arrival_and_the_title_counts_the_arrived(failed_run):
+    n = failed_run.positions_world_m.shape[1]
+    informed = {f"uav{i + 1}" for i in range(n) if failed_run.world.informed[i]}
+    fig = run_figure(failed_run)
+    try:
+        arena = fig.axes[0]
+        drones, symbols = arena.artists[0], arena.get_legend()
+        names = [t.get_text() for t in drones.get_texts()]
+        assert names == [f"uav{i + 1}{' (informed)' if f'uav{i + 1}' in informed else ''}: not arrived"
+                         for i in range(n)]
+        assert {t.get_text() for t in arena.texts} >= {f"uav{i + 1}" for i in range(n)}   # at the path ends
+        explained = " ".join(t.get_text() for t in symbols.get_texts())
+        assert "end, arrived ■" in explained and "end, not arrived □" in explained and "informed drone" in explained
+        assert f"failed ({failed_run.outcome.failure}): 0 of {n} drones arrived within 3 s" in arena.get_title()
+        fig.canvas.draw()
+        box = arena.get_window_extent()
+        for legend in (drones, symbols):
+            assert legend.get_window_extent().x0 >= box.x1 - 1   # beside the arena, not over it
+    finally:
+        plt.close(fig)
