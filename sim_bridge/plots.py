@@ -85,7 +85,7 @@ def run_figure(result: RunResult) -> plt.Figure:
     colours = plt.cm.turbo(np.linspace(0.05, 0.95, n))
     arrived = [t is not None for t in result.outcome.arrival_times_s] or [False] * n
 
-    fig = plt.figure(figsize=(17, 7.5), constrained_layout=True)
+    fig = plt.figure(figsize=(17, 6.5), constrained_layout=True)
     grid = fig.add_gridspec(2, 2, width_ratios=(2.2, 1))
     ax = fig.add_subplot(grid[:, 0])
     ax.add_collection(PatchCollection([Circle(c, r) for c, r in zip(forest.centers_m, forest.radii_m)],

@@ -10,7 +10,7 @@ from __future__ import annotations
 import sys
 
 from pacnav_onboard.command_line import Parser, Version
-from pacnav_onboard.config.settings import DEFAULT_HEADER, load_config
+from pacnav_onboard.config.settings import DEFAULT_HEADER, OnboardConfig, load_config
 from pacnav_onboard.config.schema import SettingsError, render_toml
 
 EXAMPLES = """commands:
@@ -26,6 +26,15 @@ exit status: 0 stopped by SIGTERM/SIGINT, 1 a crash (systemd restarts it), 2 a b
 or argument (not restarted). Every key: config/default.toml."""
 
 
+def _loaded(path: str) -> OnboardConfig | None:
+    """The whole config at `path` validated, or None after printing its errors (one line for one)."""
+    try:
+        return load_config(path)
+    except SettingsError as exc:
+        print(exc, file=sys.stderr)
+        return None
+
+
 def _check_config(argv: list[str]) -> int:
     parser = Parser(prog="pacnav-onboard check-config",
                     description="Validate a drone's configuration file as the service would before starting, "
@@ -33,10 +42,8 @@ def _check_config(argv: list[str]) -> int:
                     epilog="example: pacnav-onboard check-config /etc/pacnav/uav1.toml")
     parser.add_argument("file", help="the TOML file to check")
     args = parser.parse_args(argv)
-    try:
-        config = load_config(args.file)
-    except SettingsError as exc:
-        print(exc, file=sys.stderr)
+    config = _loaded(args.file)
+    if config is None:
         return 2
     sys.stdout.write(render_toml(config, f"effective configuration of {args.file}\n" + DEFAULT_HEADER))
     return 0
@@ -52,10 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", required=True, metavar="FILE", help="the drone's TOML configuration")
     parser.add_argument("--version", action=Version)
     args = parser.parse_args(argv)
-    try:
-        config = load_config(args.config)
-    except SettingsError as exc:
-        print(exc, file=sys.stderr)
+    config = _loaded(args.config)
+    if config is None:
         return 2
     from pacnav_onboard.service.service import run   # the asyncio shell and its drivers load only when the service runs
 
