@@ -273,10 +273,11 @@ def test_summarize_counts_failures_arrivals_and_per_drone_tallies():
 def test_a_drone_above_a_landed_one_is_no_collision_in_3d():
     times = np.arange(4) * 0.1
     landed = np.zeros((4, 2, 3))
+    landed[:, 1, 0] = 0.1
     landed[:, 1, 2] = [2.0, 1.0, 0.4, 2.0]         # drone 1 descends over drone 0 (on the ground) and climbs away
     out = analyse_run(times, landed, NO_TREES, (50, 50), 1.0, BODY, 10.0)
-    assert [(e.t_s, e.position_m) for e in out.collisions] == [(pytest.approx(0.2), (0.0, 0.0))]   # only at 0.4 m
-    assert out.min_separation_m == pytest.approx(0.4)
+    assert [(e.t_s, e.position_m) for e in out.collisions] == [(pytest.approx(0.2), (0.05, 0.0))]   # only at 0.4 m
+    assert out.min_separation_m == pytest.approx(np.hypot(0.1, 0.4))
     landed[2, 1, 2] = 0.6
     assert analyse_run(times, landed, NO_TREES, (50, 50), 1.0, BODY, 10.0).collisions == ()
     assert len(analyse_run(times, landed[..., :2], NO_TREES, (50, 50), 1.0, BODY, 10.0).collisions) == 1   # 2-D: all touch
