@@ -66,3 +66,15 @@ def test_the_demo_help_says_a_first_run_compiles(capsys):
         demo.main(["--help"])
     out = " ".join(capsys.readouterr().out.split())
     assert "the first run on a machine compiles the kernels first (20-40 s on 2 cores)" in out
+
+
+def test_the_service_logs_once_why_its_first_start_is_slow(caplog):
+    from pacnav_onboard.service.service import _announce_compiling
+
+    on_compile = _announce_compiling()
+    with caplog.at_level("INFO", logger="pacnav.service"):
+        on_compile("select")
+        on_compile("gate")
+    assert [r.getMessage() for r in caplog.records] == [
+        "compiling the pipeline's kernels: the first start after an install or an upgrade (about 25 s on 2 cores, "
+        "minutes on a small board); later starts load them from the cache"]

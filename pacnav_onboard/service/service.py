@@ -24,7 +24,7 @@ import logging
 import math
 import signal
 import time
-from typing import Any
+from typing import Any, Callable
 
 from drivers.autopilot import AutopilotLink, AutopilotStatus, Mode
 from drivers.payloads import Reject, Telemetry, TrackSummary
@@ -35,6 +35,7 @@ from pacnav_onboard.service.backends import open_autopilot, open_sensor_io
 from pacnav_onboard.service.clock import Clock, SystemClock
 from pacnav_onboard.service.inbox import Inbox, LoopHandoff
 from pacnav_onboard.service.logs import ChangeLog, RateLimitedLog, configure_logging
+from pacnav_onboard.core.compiled import compiling
 from pacnav_onboard.core.messages import Scan, VelocityCommand
 from pacnav_onboard.core.pipeline import Pipeline, PipelineOutput, warm_up
 from pacnav_onboard.service.sd_notify import Notifier
@@ -331,12 +332,25 @@ async def run_service(config: OnboardConfig, *, clock: Clock = SystemClock(), au
         return await service.run()
 
 
+def _announce_compiling() -> Callable[[str], None]:
+    """A callback that logs once, at the first kernel that compiles, why this start is slow."""
+    said: list[str] = []
+
+    def on_compile(name: str) -> None:
+        if not said:
+            said.append(name)
+            log.info("compiling the pipeline's kernels: the first start after an install or an upgrade (about "
+                     "25 s on 2 cores, minutes on a small board); later starts load them from the cache")
+    return on_compile
+
+
 def run(config: OnboardConfig) -> int:
     """Entry point of `pacnav-onboard --config FILE`."""
     configure_logging()
     started = time.monotonic()
     # Before anything opens: a kernel compiled on the first control tick would stall it for seconds.
-    ticks = warm_up(config)
+    with compiling(_announce_compiling()):
+        ticks = warm_up(config)
     log.info("pipeline warmed up: %d ticks in %.1f s (first start compiles, later ones load the cache)",
              ticks, time.monotonic() - started)
     try:
