@@ -55,6 +55,7 @@ def _parser() -> argparse.ArgumentParser:
     sitl.add_argument("--seed", type=int, help="seed (default: the scenario's)")
     sitl.add_argument("--config", type=Path, help="onboard config every service starts from (default: built-in)")
     sitl.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4", help="emulated autopilot (default px4)")
+    sitl.add_argument("--faults", type=Path, help="fault plan TOML to apply (docs/faults.md); needs --spawn")
 
     tune = commands.add_parser("tune", help="search the controller's config keys (Optuna TPE), validate the best")
     tune.add_argument("--scenario", required=True, nargs="+", type=Path, help="scenario TOML file(s) to tune on")
@@ -144,8 +145,17 @@ def cmd_sitl(args) -> int:
     from .sitl import run_sitl   # the full-stack bridge; imported only when asked for
 
     config = load_config(args.config) if args.config else None
+    faults = None
+    if args.faults is not None:
+        from .faults.plan import load_plan
+        from .sitl_config import uav_name
+
+        if not args.spawn:
+            print("pacnav-sim sitl: --faults needs --spawn (the faults act on the services it starts)", file=sys.stderr)
+            return 2
+        faults = load_plan(args.faults, [uav_name(k) for k in range(load_scenario(args.scenario).swarm.count)])
     return int(run_sitl(args.scenario, args.spawn, args.out, flavour=Flavour(args.flavour), config=config,
-                        seed=args.seed) or 0)
+                        seed=args.seed, faults=faults) or 0)
 
 
 def cmd_tune(args) -> int:

@@ -81,6 +81,7 @@ class _Run:
     stop_timeout_s: float
     sensor_rngs: list
     base_config: OnboardConfig | None
+    faults: object | None = None          # sim_bridge.faults.plan.FaultPlan
     started_wall_s: float = dataclasses.field(default_factory=time.perf_counter)
     interrupted: str | None = None
     problems: list[str] = dataclasses.field(default_factory=list)
@@ -90,9 +91,10 @@ def run_sitl(scenario_path: str | Path, spawn: bool = False, out_dir: str | Path
              flavour: Flavour = Flavour.PX4, target_host: str = "127.0.0.1", target_port_base: int = 14540,
              bind_port_base: int = 14580, rate_hz: float = 50.0, zenoh_port: int = ZENOH_PORT,
              startup_timeout_s: float = STARTUP_TIMEOUT_S, stop_timeout_s: float = STOP_TIMEOUT_S,
-             config: OnboardConfig | None = None, seed: int | None = None) -> int:
+             config: OnboardConfig | None = None, seed: int | None = None, faults=None) -> int:
     """Run the full stack (see the module docstring); returns the exit code. `config` is the onboard
-    config every service starts from (default: the built-in one); `seed` overrides the scenario's."""
+    config every service starts from (default: the built-in one); `seed` overrides the scenario's;
+    `faults` is a `sim_bridge.faults.plan.FaultPlan` to apply (docs/faults.md)."""
     scenario, world, sensor_rngs = load_world(scenario_path, seed)
     n = scenario.swarm.count
     out = Path(out_dir if out_dir is not None else "out/sitl")
@@ -114,7 +116,7 @@ def run_sitl(scenario_path: str | Path, spawn: bool = False, out_dir: str | Path
         warm_up(config or OnboardConfig())
         print(f"sitl: pipeline kernels ready in {time.monotonic() - started:.1f} s", flush=True)
     run = _Run(scenario, world, ports, flavour, out, spawn, rate_hz, startup_timeout_s, stop_timeout_s,
-               sensor_rngs, config)
+               sensor_rngs, config, faults)
     return asyncio.run(_main(run))
 
 
@@ -140,6 +142,13 @@ async def _main(run: _Run) -> int:
     endpoints = [sitl_endpoint(v.instance, target_host=ports.host, target_port_base=ports.target_base,
                                bind_port_base=ports.bind_base) for v in vehicles]
     _write_endpoints(run, vehicles, endpoints)
+    faults = None
+    if run.faults is not None:
+        from .faults.session import FaultSession, setpoint_bound_s
+
+        faults = FaultSession(run.faults, uavs, (run.base_config or OnboardConfig()).service.scan_timeout_s,
+                              setpoint_bound_s(emulators[0]))
+        endpoints = faults.route(endpoints)
     config_paths = write_service_configs(scenario, world, ports, run.out, base=run.base_config, flavour=run.flavour)
     takeoff_m = scenario.planner_settings(run.base_config.planner if run.base_config else None).altitude_m
     tolerance_m = (run.base_config or OnboardConfig()).autopilot.takeoff_tolerance_m
@@ -174,42 +183,60 @@ async def _main(run: _Run) -> int:
     services: list[ServiceProcess] = []
     sim = None
     try:
-        with ZenohHub(ports.zenoh_endpoint, uavs, on_telemetry=from_zenoh) as hub:
-            async with EmulatorServer(emulators, endpoints, rate_hz=run.rate_hz) as server:
-                sim = SwarmWorld(scenario, world, emulators, params, episode, start_s=time.monotonic(),
-                                 detect_rng=run.sensor_rngs[0], lidar_rng=run.sensor_rngs[1],
-                                 odometry_rng=run.sensor_rngs[2])
-                watch.t0_s = time.time()
-                ticker = asyncio.create_task(_tick(sim, server, hub, run.rate_hz, ended), name="sitl-world")
-                try:
-                    if run.spawn:
-                        for uav, path in zip(uavs, config_paths):
-                            services.append(await spawn_service(uav, path, run.out / f"{uav}.log"))
-                        (run.out / "pids.json").write_text(json.dumps(
-                            {"sitl": os.getpid(), "services": {s.uav: s.pid for s in services}}, indent=2) + "\n")
-                        print(f"started {n} pacnav-onboard services (configs and logs: {run.out}/uavN.toml, "
-                              f"uavN.log)", flush=True)
-                    else:
-                        print(f"serving until interrupted; start services with: pacnav-onboard --config "
-                              f"{run.out}/uavN.toml", flush=True)
-                    await _supervise(run, sim, ticker, stop, ended, services)
-                    if services:
-                        await stop_services(services, run.stop_timeout_s)
-                finally:
-                    kill_all_now(services)
-                    ticker.cancel()
+        async with contextlib.AsyncExitStack() as stack:
+            hub = stack.enter_context(ZenohHub(ports.zenoh_endpoint, uavs, on_telemetry=from_zenoh))
+            server = await stack.enter_async_context(EmulatorServer(emulators, endpoints, rate_hz=run.rate_hz))
+            if faults is not None:
+                await stack.enter_async_context(faults)
+            sim = SwarmWorld(scenario, world, emulators, params, episode, start_s=time.monotonic(),
+                             detect_rng=run.sensor_rngs[0], lidar_rng=run.sensor_rngs[1],
+                             odometry_rng=run.sensor_rngs[2])
+            watch.t0_s = time.time()
+            ticker = asyncio.create_task(_tick(sim, server, hub, run.rate_hz, ended, faults), name="sitl-world")
+            driver = None
+            try:
+                if run.spawn:
+                    for uav, path in zip(uavs, config_paths):
+                        services.append(await spawn_service(uav, path, run.out / f"{uav}.log"))
+                    (run.out / "pids.json").write_text(json.dumps(
+                        {"sitl": os.getpid(), "services": {s.uav: s.pid for s in services}}, indent=2) + "\n")
+                    print(f"started {n} pacnav-onboard services (configs and logs: {run.out}/uavN.toml, "
+                          f"uavN.log)", flush=True)
+                    if faults is not None:
+                        async def respawn(i: int, count: int) -> ServiceProcess:
+                            log_path = run.out / f"{uavs[i]}.restart{count}.log"
+                            print(f"faults: restarting {uavs[i]} (log {log_path})", flush=True)
+                            return await spawn_service(uavs[i], config_paths[i], log_path)
+
+                        driver = faults.drive(sim, services, server.endpoints, hub, respawn)
+                else:
+                    print(f"serving until interrupted; start services with: pacnav-onboard --config "
+                          f"{run.out}/uavN.toml", flush=True)
+                await _supervise(run, sim, ticker, stop, ended, services)
+                if driver is not None:
+                    driver.cancel()
                     with contextlib.suppress(asyncio.CancelledError):
-                        await ticker
+                        await driver
+                if services:
+                    await stop_services(services, run.stop_timeout_s)
+            finally:
+                if driver is not None:
+                    driver.cancel()
+                kill_all_now(services)
+                ticker.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await ticker
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
         kill_all_now(services)
-    return _report(run, sim, watch, services)
+    return _report(run, sim, watch, services, faults)
 
 
-async def _tick(sim, server: EmulatorServer, hub, rate_hz: float, ended: asyncio.Event) -> None:
+async def _tick(sim, server: EmulatorServer, hub, rate_hz: float, ended: asyncio.Event, faults=None) -> None:
     """The real-time world loop: absolute deadlines at `rate_hz`; after a stall it resynchronises
-    instead of bursting (the world integrates the elapsed time in sub-steps)."""
+    instead of bursting (the world integrates the elapsed time in sub-steps). With `faults`, the
+    sensor outputs pass through the fault plan's sensor faults and every tick feeds its monitor."""
     period_s = 1.0 / rate_hz
     last_s = deadline_s = time.monotonic()
     next_report_s = 0.0
@@ -224,10 +251,15 @@ async def _tick(sim, server: EmulatorServer, hub, rate_hz: float, ended: asyncio
         last_s = now_s
         for endpoint in server.endpoints:
             endpoint.send(endpoint.emulator.telemetry(now_s))
-        if out.frames is not None or out.scans is not None:
+        if faults is not None:
+            frames, scans = faults.publish(hub, out, now_s - sim.start_s)
+            faults.observe(sim, now_s)
+        elif out.frames is not None or out.scans is not None:
             frames, scans = hub.publish(out)
-            sim.frames_published += frames
-            sim.scans_published += scans
+        else:
+            frames = scans = 0
+        sim.frames_published += frames
+        sim.scans_published += scans
         episode = sim.episode
         elapsed = episode.elapsed_s(now_s - sim.start_s)
         if elapsed is not None and not episode.ended and elapsed >= next_report_s:
@@ -252,18 +284,28 @@ def _progress(sim, elapsed_s: float) -> None:
 
 async def _supervise(run: _Run, sim, ticker: asyncio.Task, stop: asyncio.Event, ended: asyncio.Event,
                      services: list[ServiceProcess]) -> None:
-    """Wait until the episode ends (with --spawn), an interrupt, a service exits, or the world loop fails."""
+    """Wait until the episode ends (with --spawn), an interrupt, a service exits, or the world loop fails.
+    A service a fault plan killed is not a misbehaviour: its restart (in place in `services`) is watched."""
     waits = {asyncio.create_task(stop.wait(), name="interrupt"), ticker}
     if run.spawn:
         waits.add(asyncio.create_task(ended.wait(), name="episode"))
-        exits = {asyncio.create_task(s.process.wait(), name=f"exit:{s.uav}"): s for s in services}
-        waits |= set(exits)
-    else:
-        exits = {}
+    exits: dict[asyncio.Task, ServiceProcess] = {}
+    watched: set[int] = set()   # ids of the ServiceProcess objects with an exit task
     try:
-        done, _ = await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+        while True:
+            for s in services:
+                if id(s) not in watched:
+                    watched.add(id(s))
+                    exits[asyncio.create_task(s.process.wait(), name=f"exit:{s.uav}")] = s
+            done, _ = await asyncio.wait(waits | set(exits), return_when=asyncio.FIRST_COMPLETED,
+                                         timeout=0.5)
+            for task in [t for t in done if t in exits and exits[t].killed_by_fault]:
+                done.discard(task)
+                del exits[task]
+            if done:
+                break
     finally:
-        for task in waits:
+        for task in waits | set(exits):
             if task is not ticker:
                 task.cancel()
     t_s = time.monotonic() - sim.start_s
@@ -281,7 +323,7 @@ async def _supervise(run: _Run, sim, ticker: asyncio.Task, stop: asyncio.Event, 
     sim.stop_recording(t_s)
 
 
-def _report(run: _Run, sim, watch, services: list[ServiceProcess]) -> int:
+def _report(run: _Run, sim, watch, services: list[ServiceProcess], faults=None) -> int:
     from .metrics import RunSummary, analyse_run, summarize
     from .plots import plot_run
     from .runner import RunResult
@@ -295,7 +337,7 @@ def _report(run: _Run, sim, watch, services: list[ServiceProcess]) -> int:
     if episode.start_s is None:
         outcome = dataclasses.replace(outcome, success=False, time_to_goal_s=None)
     for s in services:
-        if s.exited_early:
+        if s.exited_early or s.killed_by_fault:
             continue
         if s.killed:
             run.problems.append(f"{s.uav} did not exit within {run.stop_timeout_s:g} s of SIGTERM: killed")
@@ -310,6 +352,8 @@ def _report(run: _Run, sim, watch, services: list[ServiceProcess]) -> int:
     switches = np.array([watch.switches[u] for u in watch.uavs], dtype=np.int64)
     summary = RunSummary(scenario.seed, outcome, scenario.swarm.count, int(switches.sum()), sim_time_s, wall_s)
     metrics = summarize([summary], scenario.name, "pacnav", scenario.seed, wall_s)
+    if faults is not None:
+        metrics["faults"] = faults.report()
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")
     result = RunResult(scenario.name, "pacnav (sitl)", scenario.seed, world, scenario.arrival_radius_m,
                        scenario.swarm.body_radius_m, times, positions, switches, outcome, wall_s)

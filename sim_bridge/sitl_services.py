@@ -52,6 +52,7 @@ class ServiceProcess:
     terminated: bool = False
     killed: bool = False
     exit_after_sigterm_s: float | None = None
+    killed_by_fault: bool = False     # a fault plan's SIGKILL (sim_bridge.faults): not a misbehaviour
 
     @property
     def pid(self) -> int:

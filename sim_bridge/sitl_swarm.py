@@ -127,6 +127,7 @@ class SwarmWorld:
         self.truncated_s = 0.0       # world time not integrated because a stall exceeded max_step_s
         self.frames_published = 0
         self.scans_published = 0
+        self.commands_enu_m_s = np.zeros((len(self.emulators), 3))   # what each flight controller last asked
         self._record(0.0)
 
     @property
@@ -152,6 +153,7 @@ class SwarmWorld:
             commands[i] = velocity
             if yaw is not None:
                 yaws[i] = yaw
+        self.commands_enu_m_s = commands
         if dt_s > self.max_step_s:
             self.truncated_s += dt_s - self.max_step_s
             dt_s = self.max_step_s
@@ -238,30 +240,44 @@ class ZenohHub(ZenohSession):
     def __enter__(self) -> ZenohHub:
         super().__enter__()
         try:
-            if self._on_telemetry is not None:
-                callback = self._on_telemetry
-                self._subscriptions.enter_context(self.subscription(
-                    f"{self.settings.key_prefix}/*/{Channel.TELEMETRY.value}",
-                    lambda payload: callback(payloads.decode_telemetry(payload))))
+            self._subscribe()
         except BaseException:
             super().__exit__(None, None, None)
             raise
         return self
 
+    def _subscribe(self) -> None:
+        if self._on_telemetry is not None:
+            callback = self._on_telemetry
+            self._subscriptions.enter_context(self.subscription(
+                f"{self.settings.key_prefix}/*/{Channel.TELEMETRY.value}",
+                lambda payload: callback(payloads.decode_telemetry(payload))))
+
     def __exit__(self, *exc) -> None:
         self._subscriptions.close()
         super().__exit__(*exc)
 
+    def pause(self) -> None:
+        """Close the session (a Zenoh peer restart, sim_bridge.faults); `resume` opens it again."""
+        self.__exit__(None, None, None)
+
+    def resume(self) -> None:
+        self.__enter__()
+
+    def publish_one(self, i: int, channel: Channel, item) -> bool:
+        """Publish drone `i`'s detection frame or scan; False while the session is closed."""
+        if not self.is_open:
+            return False
+        encode = payloads.encode_detections if channel is Channel.DETECTIONS else payloads.encode_scan
+        self.put(key_expr(self.settings, self.uavs[i], channel), encode(item))
+        return True
+
     def publish(self, output: SensorOutput) -> tuple[int, int]:
         """Publish one tick's sensor outputs; returns (frames, scans) published."""
         frames = scans = 0
-        if not self.is_open:
-            return 0, 0
-        for i, uav in enumerate(self.uavs):
+        for i in range(len(self.uavs)):
             if output.frames is not None:
-                self.put(key_expr(self.settings, uav, Channel.DETECTIONS), payloads.encode_detections(output.frames[i]))
-                frames += 1
+                frames += self.publish_one(i, Channel.DETECTIONS, output.frames[i])
             if output.scans is not None:
-                self.put(key_expr(self.settings, uav, Channel.SCAN), payloads.encode_scan(output.scans[i]))
-                scans += 1
+                scans += self.publish_one(i, Channel.SCAN, output.scans[i])
         return frames, scans
