@@ -228,6 +228,9 @@ class ServiceSettings:
         16, "detection frames buffered between ticks; beyond this the oldest are dropped and counted", ge=1, le=1024)
     log_interval_s: float = param(
         5.0, "a repeating log line (rejects, drops, failsafes) is printed at most once per this, s", gt=0)
+    stale_share_of_clearance: float = param(
+        0.25, "overload: a command covers at most this share of the clearance while its inputs are old "
+        "(capture to command, plus a period and the loop's lateness; docs/faults.md)", gt=0, le=1)
 
 
 @dataclass(frozen=True)

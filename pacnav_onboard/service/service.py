@@ -20,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import dataclasses
 import logging
 import math
 import signal
@@ -30,6 +31,7 @@ from drivers.autopilot import AutopilotLink, AutopilotStatus, Mode
 from drivers.payloads import Reject, Telemetry, TrackSummary
 from drivers.sensor_source import Channel, SensorSource, TelemetrySink
 
+from pacnav_onboard.supervisor import overload
 from pacnav_onboard.supervisor import supervisor as sv
 from pacnav_onboard.service.backends import open_autopilot, open_sensor_io
 from pacnav_onboard.service.clock import Clock, SystemClock
@@ -151,7 +153,7 @@ class Service:
         start, k = self.clock.now(), 0
         self.notifier.ready("connecting")
         while True:
-            self._tick()
+            self._tick(start + k * period)
             k += 1
             now = self.clock.now()
             if now > start + k * period:  # overran: skip the missed ticks rather than burst to catch up
@@ -161,8 +163,9 @@ class Service:
                 k += missed
             await self.clock.sleep_until(start + k * period)
 
-    def _tick(self) -> None:
+    def _tick(self, deadline_s: float | None = None) -> None:
         now, wall = self.clock.now(), self.clock.time()
+        late_s = 0.0 if deadline_s is None else max(0.0, now - deadline_s)
         status = self.link.status()
         self._last_status = status
         frames, requests = self.inbox.take_frames(), self.inbox.take_requests()
@@ -171,7 +174,7 @@ class Service:
         state = status.state
         if state is not None:
             self._yaw_rad = state.yaw_rad
-        result = None
+        result, scan_in = None, None
         if state is not None and state_age_s(status) <= self.config.service.state_timeout_s:
             scan_in = scan if scan is not None and wall - scan.t_s <= self.config.service.scan_timeout_s else None
             result = self.pipeline.step(state, frames, scan_in, wall)
@@ -180,9 +183,11 @@ class Service:
                 self.counters[f"tracker.rejected.{reason}"] += count
         elif frames:
             self.counters["detections.discarded_without_state"] += len(frames)
+        overload_inputs = self._overload_inputs(status, wall, scan_in, result, late_s)
 
-        inputs = _inputs(status, now, wall, scan, self._yaw_rad, result.command if result else None,
-                         requests, outcomes, self.shutdown_requested)
+        inputs = dataclasses.replace(
+            _inputs(status, now, wall, scan, self._yaw_rad, result.command if result else None, requests,
+                    outcomes, self.shutdown_requested), **overload_inputs)
         previous_phase = self.sv_state.phase
         self.sv_state, out = sv.step(self.sv_state, inputs, self.config)
         self._last_inputs, self._last_output = inputs, out
@@ -192,6 +197,9 @@ class Service:
         if out.command is not None:
             self.link.send_velocity(out.command)
             self.counters["setpoints.sent"] += 1
+            if out.health.phase is sv.Phase.NAVIGATING and out.health.failsafe is None \
+                    and out.command is not inputs.command:   # the overload rule capped it
+                self.counters["overload.limited_ticks"] += 1
         for action in out.actions:
             self._start_action(action)
         for event in out.events:
@@ -206,6 +214,23 @@ class Service:
         self._ping_watchdog(now)
         if out.exit_code is not None:
             raise _Exit(out.exit_code)
+
+    def _overload_inputs(self, status: AutopilotStatus, wall: float, scan: Scan | None,
+                         result: PipelineOutput | None, late_s: float) -> dict[str, float]:
+        """What the overload rule (supervisor/overload.py) needs: the age of the command's oldest input
+        now (capture to command), how late this tick ran, the clearance seen; the maxima are counted."""
+        if result is None:
+            return {"loop_late_s": late_s}
+        elapsed = self.clock.time() - wall
+        age = state_age_s(status) + elapsed
+        if scan is not None:
+            age = max(age, wall + elapsed - scan.t_s)
+        state = status.state
+        tracks = result.diagnostics.tracks.position_enu_m
+        clearance = overload.clearance_m(scan, state.position_enu_m, tracks)
+        for key, value in (("overload.max_input_age_ms", age), ("overload.max_loop_late_ms", late_s)):
+            self.counters[key] = max(self.counters[key], int(value * 1000))
+        return {"input_age_s": age, "loop_late_s": late_s, "clearance_m": clearance}
 
     def _ping_watchdog(self, now: float) -> None:
         interval = self.notifier.watchdog_interval_s

@@ -20,6 +20,7 @@ from dataclasses import dataclass, replace
 from typing import Callable
 
 from pacnav_onboard.core.messages import Request, VelocityCommand
+from pacnav_onboard.supervisor import overload
 from pacnav_onboard.config.settings import OnboardConfig
 
 
@@ -84,6 +85,9 @@ class Inputs:
     requests: tuple[Request, ...] = ()
     outcomes: tuple[Outcome, ...] = ()
     shutdown: bool = False
+    input_age_s: float = 0.0        # command time - capture of its oldest input (state, scan)
+    loop_late_s: float = 0.0        # how late this tick started after its deadline
+    clearance_m: float = math.inf   # distance to the nearest scan return or tracked neighbour
 
 
 @dataclass(frozen=True)
@@ -95,6 +99,7 @@ class Health:
     streaming: bool
     failsafe: str | None            # why a zero velocity replaced the pipeline's command
     external_control: bool          # gave up control to an external mode change
+    speed_limit_m_s: float = math.inf   # the overload rule's cap on this tick's command (overload.py)
 
 
 @dataclass(frozen=True, eq=False)
@@ -287,7 +292,12 @@ def _command(t: _Tick, phase: Phase) -> tuple[VelocityCommand | None, str | None
         return stop, "scan_stale"
     if t.i.command is None:
         return stop, "no_command"
-    return t.i.command, None
+    return overload.limit(t.i.command, _speed_limit_m_s(t)), None
+
+
+def _speed_limit_m_s(t: _Tick) -> float:
+    exposure = overload.exposure_s(t.i.input_age_s, 1.0 / t.c.planner.rate_hz, t.i.loop_late_s)
+    return overload.speed_limit_m_s(t.i.clearance_m, exposure, t.c.service.stale_share_of_clearance)
 
 
 def step(state: SupervisorState, inputs: Inputs, config: OnboardConfig) -> tuple[SupervisorState, Output]:
@@ -306,7 +316,7 @@ def step(state: SupervisorState, inputs: Inputs, config: OnboardConfig) -> tuple
 
     health = Health(phase=nxt.phase, link_up=inputs.link_up, state_fresh=tick.state_fresh,
                     scan_fresh=tick.scan_fresh, streaming=command is not None, failsafe=failsafe,
-                    external_control=nxt.external)
+                    external_control=nxt.external, speed_limit_m_s=_speed_limit_m_s(tick))
     return nxt, Output(command=command, actions=tuple(actions), heartbeat=heartbeat, health=health,
                        events=tuple(events), exit_code=0 if nxt.phase is Phase.DONE else None)
 
