@@ -188,9 +188,10 @@ async def _main(run: _Run) -> int:
             server = await stack.enter_async_context(EmulatorServer(emulators, endpoints, rate_hz=run.rate_hz))
             if faults is not None:
                 await stack.enter_async_context(faults)
+            sensor_period_s = 1.0 / max(scenario.sensors.detections.rate_hz, scenario.sensors.lidar.rate_hz)
             sim = SwarmWorld(scenario, world, emulators, params, episode, start_s=time.monotonic(),
                              detect_rng=run.sensor_rngs[0], lidar_rng=run.sensor_rngs[1],
-                             odometry_rng=run.sensor_rngs[2])
+                             odometry_rng=run.sensor_rngs[2], max_step_s=sensor_period_s)
             watch.t0_s = time.time()
             ticker = asyncio.create_task(_tick(sim, server, hub, run.rate_hz, ended, faults), name="sitl-world")
             driver = None
@@ -261,25 +262,27 @@ async def _tick(sim, server: EmulatorServer, hub, rate_hz: float, ended: asyncio
         sim.frames_published += frames
         sim.scans_published += scans
         episode = sim.episode
-        elapsed = episode.elapsed_s(now_s - sim.start_s)
+        elapsed = episode.elapsed_s(sim.world_s)
         if elapsed is not None and not episode.ended and elapsed >= next_report_s:
             if next_report_s == 0.0:
                 first, last = min(episode.airborne_at_s), max(episode.airborne_at_s)
                 print(f"all {sim.count} drones airborne {last:.1f} s after the world started (first {first:.1f} s): "
                       "episode clock started", flush=True)
             else:
-                _progress(sim, elapsed)
+                _progress(sim, elapsed, now_s - sim.start_s)
             next_report_s += PROGRESS_EVERY_S
         if episode.ended and not ended.is_set():
             ended.set()
 
 
-def _progress(sim, elapsed_s: float) -> None:
+def _progress(sim, elapsed_s: float, wall_s: float) -> None:
     positions = np.array([e.state.position_world_m[:2] for e in sim.emulators])
     distance = np.linalg.norm(positions - sim.world.goal_m, axis=1)
     inside = int(np.sum(distance <= sim.episode.arrival_radius_m))
+    behind = (f"; running behind real time: the world's clock slowed by {sim.truncated_s:.1f} s of "
+              f"{wall_s:.0f} s" if sim.truncated_s > 0.5 else "")
     print(f"  t = {elapsed_s:5.1f} s: {inside}/{sim.count} within the arrival radius; distance to goal "
-          f"{distance.min():.1f}..{distance.max():.1f} m", flush=True)
+          f"{distance.min():.1f}..{distance.max():.1f} m{behind}", flush=True)
 
 
 async def _supervise(run: _Run, sim, ticker: asyncio.Task, stop: asyncio.Event, ended: asyncio.Event,
@@ -308,7 +311,7 @@ async def _supervise(run: _Run, sim, ticker: asyncio.Task, stop: asyncio.Event, 
         for task in waits | set(exits):
             if task is not ticker:
                 task.cancel()
-    t_s = time.monotonic() - sim.start_s
+    t_s = sim.world_s
     if ticker in done:
         ticker.result()   # the world loop crashed: raise its error
         raise RuntimeError("the world loop stopped")
@@ -375,7 +378,8 @@ def _report(run: _Run, sim, watch, services: list[ServiceProcess], faults=None) 
                                                                                np.flatnonzero(world.informed)]},
         "services": [s.as_json() for s in services],
         "world_loop": {"rate_hz": run.rate_hz, "ticks": sim.ticks, "late_ticks": sim.late_ticks,
-                       "truncated_s": sim.truncated_s, "frames_published": sim.frames_published,
+                       "truncated_s": sim.truncated_s, "behind_real_time": sim.truncated_s > 0.5,
+                       "max_step_s": sim.max_step_s, "world_s": sim.world_s, "frames_published": sim.frames_published,
                        "scans_published": sim.scans_published},
         "telemetry": {"received": watch.received, "phases_at_world_s": watch.phases,
                       "target_switches": watch.switches, "rejected": watch.rejected,
@@ -385,6 +389,10 @@ def _report(run: _Run, sim, watch, services: list[ServiceProcess], faults=None) 
     (out / "sitl.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
 
     _print_outcome(run, outcome, episode, sim_time_s, services)
+    if sim.truncated_s > 0.5:
+        print(f"  world loop: ran behind real time by {sim.truncated_s:.1f} s of {wall_s:.0f} s (the machine could "
+              f"not keep up; the world's clock slowed rather than step more than {sim.max_step_s:g} s per tick)",
+              flush=True)
     print(f"wrote {out / 'metrics.json'}, {png} and {out / 'sitl.json'}", flush=True)
     for problem in run.problems:
         print(f"problem: {problem}", file=sys.stderr, flush=True)

@@ -5,7 +5,10 @@ report on the truth to each drone's service over Zenoh.
 Per world tick (real time, `rate_hz`, 50 Hz by default) `SwarmWorld.step`:
   1. asks every `VehicleEmulator` for its flight controller's velocity and heading (`control`),
   2. advances the whole fleet with `world_step.WorldStep` (the in-process simulator's dynamics, the
-     scenario's [dynamics]), in sub-steps of at most `max_substep_s` when the loop was late,
+     scenario's [dynamics]), in sub-steps of at most `max_substep_s` when the loop was late, and by at
+     most `max_step_s` (one sensor period in the SITL): a loop that cannot keep real time slows the
+     world's clock instead of letting the vehicles fly ahead of the sensors that report on them; how
+     far the world fell behind is `truncated_s`,
   3. hands every emulator its stepped vehicle back (`set_state`: the ground stops it),
   4. records the horizontal positions (the trajectory the metrics and the plot are computed from),
   5. fires the detection and LiDAR sensors that are due (`WorldStep.sense`, as the in-process
@@ -124,7 +127,8 @@ class SwarmWorld:
         self.recording = True
         self.ticks = 0
         self.late_ticks = 0          # ticks that needed sub-steps (the loop was late)
-        self.truncated_s = 0.0       # world time not integrated because a stall exceeded max_step_s
+        self.truncated_s = 0.0       # wall time not integrated because a tick exceeded max_step_s
+        self.world_s = 0.0           # the world's clock: integrated time since the start
         self.frames_published = 0
         self.scans_published = 0
         self.commands_enu_m_s = np.zeros((len(self.emulators), 3))   # what each flight controller last asked
@@ -143,8 +147,8 @@ class SwarmWorld:
             self.positions_xy_m.append(self._fleet().positions_world_m[:, :2])
 
     def step(self, now_s: float, dt_s: float, stamp_s: float) -> SensorOutput:
-        """Advance the world to `now_s` (the emulators' clock) by `dt_s`; `stamp_s` is the UNIX time the
-        sensor outputs are stamped with."""
+        """Advance the world by `dt_s` of the emulators' clock at `now_s` (by at most `max_step_s`);
+        `stamp_s` is the UNIX time the sensor outputs are stamped with."""
         self.ticks += 1
         n = self.count
         commands, yaws = np.zeros((n, 3)), np.full(n, np.nan)
@@ -164,7 +168,8 @@ class SwarmWorld:
         for i, emulator in enumerate(self.emulators):
             emulator.set_state(fleet.vehicle(i))
 
-        t_s = now_s - self.start_s
+        self.world_s += dt_s
+        t_s = self.world_s
         self._record(t_s)
         truth = self._fleet()   # as the emulators keep it: the ground has stopped what sank below it
         out = self._world_step.sense(truth, t_s, stamp_s)

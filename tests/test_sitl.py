@@ -187,6 +187,16 @@ def test_world_flies_what_the_emulated_autopilot_commands_and_the_clock_starts_w
     np.testing.assert_allclose(positions[-1], start, atol=0.05)   # holding
 
 
+def test_a_late_world_loop_slows_the_worlds_clock_instead_of_flying_ahead_of_its_sensors():
+    scenario, world, emulators, sim = _world()
+    sim.max_step_s = 0.1                                   # one sensor period, as pacnav-sim sitl sets it
+    sim.step(0.02, 0.02, 0.02)
+    out = sim.step(0.52, 0.5, 0.52)                        # the loop stalled for half a second
+    assert sim.world_s == pytest.approx(0.12) and sim.truncated_s == pytest.approx(0.4)
+    assert out.scans is not None                           # the sensors fire on the world's clock
+    assert sim.trajectory()[0][-1] == pytest.approx(0.12)
+
+
 def test_telemetry_watch_counts_target_switches_as_the_pipeline_does():
     watch = TelemetryWatch(["uav1", "uav2"], t0_s=100.0)
     watch.on_telemetry(Telemetry(t_s=101.0, uav="uav1", phase="ready"))
