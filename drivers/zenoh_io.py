@@ -1,7 +1,8 @@
 """Zenoh backend of the sensor and telemetry ports (docs/design.md §7, README, "Zenoh").
 
 One session per process: peer mode by default, multicast scouting off (a drone's data stays on the
-endpoints it is told about), explicit listen/connect endpoints from the config. `router` mode lets a
+endpoints it is told about), explicit listen/connect endpoints from the config (loopback by default;
+TLS or mutual TLS with the `tls_*` keys, `zenoh_tls.py`). `router` mode lets a
 Python process act as the rendezvous point where `zenohd` is not available. Everything is published
 with `express` (no batching: latency matters more than throughput here). Congestion control is chosen
 per channel (`CONGESTION_CONTROL`):
@@ -31,6 +32,7 @@ from pacnav_onboard.config.settings import ZenohSettings
 from pacnav_onboard.core.messages import Request
 
 from . import payloads
+from .zenoh_tls import check_tls, tls_entries
 from .payloads import Reject, Telemetry
 from .sensor_source import INPUTS, Channel, SensorHandler, dispatch
 
@@ -53,6 +55,8 @@ def session_config(settings: ZenohSettings) -> zenoh.Config:
     config.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
     if settings.mode != "client":  # clients only connect
         config.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
+    for key, value in tls_entries(settings).items():
+        config.insert_json5(key, value)
     return config
 
 
@@ -69,6 +73,7 @@ class ZenohSession:
 
     def __enter__(self) -> ZenohSession:
         zenoh.try_init_log_from_env()  # Zenoh's own logs only when RUST_LOG asks for them
+        check_tls(self.settings)
         self._session = zenoh.open(session_config(self.settings))
         return self
 

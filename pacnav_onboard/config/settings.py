@@ -204,6 +204,21 @@ class ZenohSettings:
     listen: tuple[str, ...] = param((), "endpoints to listen on, e.g. tcp/127.0.0.1:7447")
     connect: tuple[str, ...] = param(("tcp/127.0.0.1:7447",), "endpoints to connect to")
     key_prefix: str = param("pacnav", "key expressions are <key_prefix>/<uav>/...")
+    tls_root_ca_certificate: str = param(
+        "", "TLS (endpoints tls/HOST:PORT): CA certificate (PEM file) that must sign the other side's certificate")
+    tls_certificate: str = param("", "TLS: this node's certificate (PEM file), shown when listening (and connecting, with mTLS)")
+    tls_private_key: str = param("", "TLS: the private key (PEM file) of tls_certificate")
+    tls_mutual: bool = param(False, "mutual TLS: both sides show a certificate signed by tls_root_ca_certificate")
+
+    def __post_init__(self) -> None:
+        tls_endpoints = [e for e in (*self.listen, *self.connect) if e.startswith("tls/")]
+        if tls_endpoints and not self.tls_root_ca_certificate:
+            raise ValueError(f"tls endpoints ({', '.join(tls_endpoints)}) need tls_root_ca_certificate")
+        if self.tls_root_ca_certificate and not tls_endpoints:
+            raise ValueError("tls_root_ca_certificate is set but no listen or connect endpoint is tls/HOST:PORT")
+        needs_own = any(e.startswith("tls/") for e in self.listen) or (self.tls_mutual and tls_endpoints)
+        if needs_own and not (self.tls_certificate and self.tls_private_key):
+            raise ValueError("listening on tls/ (or mutual TLS) needs tls_certificate and tls_private_key")
 
 
 @dataclass(frozen=True)
