@@ -411,7 +411,7 @@ from tests.fakes.sensor_bus import InMemoryBus
 from pacnav_onboard.service.clock import SystemClock
 from pacnav_onboard.core.messages import Scan
 from pacnav_onboard.service.logs import configure_logging
-from pacnav_onboard.service.service import run_service
+from pacnav_onboard.service.service import end_process, run_service
 from pacnav_onboard.config.settings import MissionSettings, OnboardConfig, ServiceSettings
 
 config = replace(OnboardConfig(), mission=MissionSettings(goal_enu_m=(40.0, 0.0)),
@@ -433,7 +433,7 @@ configure_logging()
 with io.subscribe_telemetry(on_telemetry):
     code = asyncio.run(run_service(config, autopilot=autopilot, sensors=io, telemetry=io))
 print("exit", code, "vehicle", autopilot.vehicle_mode.value, flush=True)
-sys.exit(code)
+end_process(code)   # as pacnav-onboard ends
 """
 
 

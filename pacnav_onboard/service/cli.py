@@ -33,14 +33,15 @@ def main(argv: list[str] | None = None) -> int:
         print(exc, file=sys.stderr)
         return 2
     from drivers.zenoh_tls import TlsConfigError, check_tls
-    from pacnav_onboard.service.service import run   # the asyncio shell and its drivers load only when the service runs
+    # the asyncio shell and its drivers load only when the service runs
+    from pacnav_onboard.service.service import end_process, run
 
     try:
         check_tls(config.zenoh)   # a bad certificate is a configuration error: one line, exit 2, no restart
     except TlsConfigError as exc:
         print(f"pacnav-onboard: {exc}", file=sys.stderr)
         return 2
-    return run(config)
+    end_process(run(config))
 
 
 if __name__ == "__main__":

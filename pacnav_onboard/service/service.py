@@ -23,9 +23,11 @@ import contextlib
 import dataclasses
 import logging
 import math
+import os
 import signal
+import sys
 import time
-from typing import Any
+from typing import Any, NoReturn
 
 from drivers.autopilot import AutopilotLink, AutopilotStatus, Mode
 from drivers.payloads import Reject, Telemetry, TrackSummary
@@ -354,6 +356,16 @@ async def run_service(config: OnboardConfig, *, clock: Clock = SystemClock(), au
         service = Service(config, clock, link, sensors, telemetry, notifier or Notifier(), pipeline)
         log.info("started: uav %s, %g Hz, autopilot %s", config.service.uav, config.planner.rate_hz, described)
         return await service.run()
+
+
+def end_process(code: int) -> NoReturn:
+    """End the process with `code` once its output is flushed. Everything the service opened is closed
+    by then; the interpreter's own teardown (freeing numba's compiled modules) took 2.5-7.6 s on a
+    loaded 2-core machine, past systemd's TimeoutStopSec and the SITL's SIGTERM bound."""
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def run(config: OnboardConfig) -> int:
