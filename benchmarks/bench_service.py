@@ -106,31 +106,33 @@ def asyncio_run(coro):
 
 # ---- the sensor side (parent process) ---------------------------------------------------------------
 
-def publish_sensors(endpoint: str, stop: threading.Event) -> None:
+def publish_sensors(endpoint: str, stop: threading.Event, neighbours: int = NEIGHBOURS,
+                    detection_hz: float = DETECTION_HZ, uav: str = "bench") -> None:
+    """Publish `neighbours` detections in frames at `detection_hz` and the scan at SCAN_HZ until `stop`."""
     from drivers.zenoh_io import ZenohIO
     from pacnav_onboard.core.messages import DetectionFrame, Scan
     from pacnav_onboard.config.settings import ZenohSettings
 
     rng = np.random.default_rng(0)
     # a loose formation 5–15 m ahead; each neighbour drifts slowly so the tracks stay confirmed
-    base = np.column_stack([rng.uniform(5, 15, NEIGHBOURS), rng.uniform(-8, 8, NEIGHBOURS), np.zeros(NEIGHBOURS)])
+    base = np.column_stack([rng.uniform(5, 15, neighbours), rng.uniform(-8, 8, neighbours), np.zeros(neighbours)])
     angles = np.linspace(-np.pi, np.pi, BEAMS, endpoint=False)
     trunks = rng.uniform(-np.pi, np.pi, 6)
     settings = ZenohSettings(mode="peer", listen=(endpoint,), connect=())
-    with ZenohIO(settings, "bench") as io:
+    with ZenohIO(settings, uav) as io:
         start = time.monotonic()
         next_detection = next_scan = start
         while not stop.is_set():
             now = time.monotonic()
             if now >= next_detection:
                 t = now - start
-                positions = base + np.column_stack([0.3 * np.sin(0.2 * t + np.arange(NEIGHBOURS)),
-                                                    0.3 * np.cos(0.2 * t + np.arange(NEIGHBOURS)),
-                                                    np.zeros(NEIGHBOURS)])
+                positions = base + np.column_stack([0.3 * np.sin(0.2 * t + np.arange(neighbours)),
+                                                    0.3 * np.cos(0.2 * t + np.arange(neighbours)),
+                                                    np.zeros(neighbours)])
                 io.publish_detections(DetectionFrame.isotropic(
-                    time.time(), positions + rng.normal(0, 0.05, positions.shape), 0.1, np.arange(NEIGHBOURS)))
+                    time.time(), positions + rng.normal(0, 0.05, positions.shape), 0.1, np.arange(neighbours)))
                 # jittered, so the frames' phase against the 20 Hz ticks is not locked (15 and 20 Hz are)
-                next_detection += rng.uniform(0.7, 1.3) / DETECTION_HZ
+                next_detection += rng.uniform(0.7, 1.3) / detection_hz
             if now >= next_scan:
                 ranges = np.full(BEAMS, np.inf)
                 for trunk in trunks:

@@ -78,6 +78,10 @@ def rows(name: str, run_dir: Path) -> list[dict]:
     scan_bound, setpoint_bound = faults["scan_bound_s"], faults["setpoint_bound_s"]
     events = faults["events"] or [{"drones": [{"uav": u} for u in faults["stale_scan_flight_s"]], "kind": "none"}]
     for event in events:
+        if event.get("started_at_world_s") is None and "drones" not in event:   # the episode never got there
+            out.append({**common, "uav": event["uav"], "stopped_by": "fault never started", "time_to_stop_s": None,
+                        "resumed_after_s": None, "stale_scan_s": 0.0, "stale_setpoint_s": 0.0, "within_bound": True,
+                        "bounds": ""})
         for d in event.get("drones", []):
             uav = d["uav"]
             if event["kind"] == "mavlink_loss":   # lasts the whole run: the reaction is how often the link broke

@@ -165,3 +165,13 @@ def test_episode_faults_wait_for_the_episode_clock_and_link_faults_pick_their_di
     assert runner.impairment(0, "to_service", 12.5).loss == 0.3     # the blackout cuts one way only
     assert runner.impairment(2, "to_vehicle", 12.5).loss == 0.3
     assert math.isinf(plan.faults[1].duration_s)
+
+
+def test_the_fault_matrix_plans_are_valid_for_the_small_forest():
+    from pathlib import Path
+
+    plans = sorted((Path(__file__).resolve().parents[1] / "benchmarks" / "faults").glob("*.toml"))
+    kinds = {f.kind for path in plans for f in load_plan(path, ["uav1", "uav2", "uav3", "uav4"]).faults}
+    assert len(plans) == 12
+    assert kinds == {"mavlink_loss", "mavlink_blackout", "sensor_stall", "sensor_delay", "sensor_burst",
+                     "sensor_clock_offset", "service_kill", "autopilot_reboot", "zenoh_restart", "cpu_starvation"}
