@@ -83,7 +83,7 @@ class ReactionMonitor:
     reaction while the fault lasts and for `settle_s` after it (an input may stay stale a while, and
     the drone should fly again)."""
 
-    def __init__(self, uavs: list[str], scan_bound_s: float, setpoint_bound_s: float, settle_s: float = 10.0) -> None:
+    def __init__(self, uavs: list[str], scan_bound_s: float, setpoint_bound_s: float, settle_s: float = 30.0) -> None:
         self.uavs = uavs
         self.scan_bound_s, self.setpoint_bound_s, self.settle_s = scan_bound_s, setpoint_bound_s, settle_s
         self.stale_scan_flight_s = [0.0] * len(uavs)
