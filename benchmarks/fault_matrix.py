@@ -40,10 +40,13 @@ def scenario(tmp: Path) -> Path:
 def fly(name: str, out: Path, scenario_path: Path) -> dict:
     run_dir = out / name
     started = time.monotonic()
-    proc = subprocess.run([sys.executable, "-m", "sim_bridge.cli", "sitl", "--scenario", str(scenario_path), "--spawn",
-                           "--out", str(run_dir), "--faults", str(PLANS / f"{name}.toml")], cwd=ROOT,
-                          capture_output=True, text=True, timeout=600)
-    (run_dir / "stdout.txt").write_text(proc.stdout + proc.stderr)
+    for _ in range(3):   # another SITL on the machine may take the Zenoh port between the check and the bind
+        proc = subprocess.run([sys.executable, "-m", "sim_bridge.cli", "sitl", "--scenario", str(scenario_path),
+                               "--spawn", "--out", str(run_dir), "--faults", str(PLANS / f"{name}.toml")], cwd=ROOT,
+                              capture_output=True, text=True, timeout=900)
+        (run_dir / "stdout.txt").write_text(proc.stdout + proc.stderr)
+        if "Address already in use" not in proc.stderr:
+            break
     print(f"  {name}: exit {proc.returncode} in {time.monotonic() - started:.0f} s", file=sys.stderr, flush=True)
     return {"exit": proc.returncode}
 
