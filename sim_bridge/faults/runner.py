@@ -20,6 +20,7 @@ import contextlib
 import signal
 import subprocess
 import sys
+import time
 from dataclasses import dataclass, field
 from typing import Awaitable, Callable
 
@@ -116,7 +117,7 @@ class FaultRunner:
                 endpoint.silent = True
                 emulator = endpoint.emulator
                 emulator.rules = rules.boot(emulator.flavour)
-                emulator.boot_s = endpoint._clock()
+                emulator.boot_s = time.monotonic()   # the emulators' clock (EmulatorServer's)
         elif fault.kind == "zenoh_restart":
             h.hub.pause()
         elif fault.kind == "cpu_starvation":
