@@ -65,7 +65,7 @@ def _pair(certs, mutual: bool, client_cert: bool = True):
     listener = ZenohSettings(mode="peer", listen=(endpoint,), connect=(), tls_root_ca_certificate=ca,
                              tls_certificate=str(certs / "server.pem"), tls_private_key=str(certs / "server.key"),
                              tls_mutual=mutual)
-    own = dict(tls_certificate=str(certs / "client.pem"), tls_private_key=str(certs / "client.key")) if client_cert else {}
+    own = {"tls_certificate": str(certs / "client.pem"), "tls_private_key": str(certs / "client.key")} if client_cert else {}
     connector = ZenohSettings(mode="peer", listen=(), connect=(endpoint,), tls_root_ca_certificate=ca,
                               tls_mutual=mutual and client_cert, **own)
     return listener, connector

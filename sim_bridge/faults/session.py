@@ -111,9 +111,9 @@ class FaultSession:
     def report(self) -> dict:
         return {"seed": self.plan.seed, "scan_bound_s": self.monitor.scan_bound_s,
                 "setpoint_bound_s": self.monitor.setpoint_bound_s,
-                "stale_scan_flight_s": dict(zip(self.uavs, map(lambda v: round(v, 3), self.monitor.stale_scan_flight_s))),
-                "stale_setpoint_flight_s": dict(zip(self.uavs, map(lambda v: round(v, 3),
-                                                                   self.monitor.stale_setpoint_flight_s))),
+                "stale_scan_flight_s": {u: round(v, 3) for u, v in zip(self.uavs, self.monitor.stale_scan_flight_s)},
+                "stale_setpoint_flight_s": {u: round(v, 3) for u, v in
+                                            zip(self.uavs, self.monitor.stale_setpoint_flight_s)},
                 "sensor_filter": dict(self.sensors.counts),
                 "mavlink_proxy": {u: p.counts() for u, p in zip(self.uavs, self.proxies)},
                 "service_restarts": self.runner.restarts,
