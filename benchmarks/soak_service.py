@@ -92,6 +92,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=600.0, help="measurement window, s (default 600)")
     parser.add_argument("--rss-bound-mb", type=float, default=10.0, help="allowed growth after the first minute, MB")
+    parser.add_argument("--log", default="soak_service.log", help="the service's log (default soak_service.log)")
     parser.add_argument("--child", nargs=2, metavar=("ENDPOINTS", "OUT"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -117,10 +118,10 @@ def main() -> int:
             ZenohIO(ZenohSettings(mode="peer", listen=(watch_endpoint,), connect=()), UAV) as watcher, \
             watcher.subscribe_telemetry(on_telemetry):
         out = os.path.join(tmp, "sends.npy")
+        log = open(args.log, "w")   # a file, not a pipe: a full pipe would block the service's logging
         proc = subprocess.Popen([sys.executable, __file__, "--seconds", str(args.seconds), "--child",
                                  f"{endpoint},{watch_endpoint}", out],
-                                env=dict(os.environ, MAVLINK20="1"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True)
+                                env=dict(os.environ, MAVLINK20="1"), stdout=subprocess.PIPE, stderr=log, text=True)
         assert proc.stdout is not None
         for line in proc.stdout:
             if line.strip() == "measuring":
@@ -130,9 +131,9 @@ def main() -> int:
             rss.append((time.monotonic() - started, rss_mb(proc.pid)))
             time.sleep(5.0)
         stop.set()
-        err = proc.stderr.read()
+        log.close()
         if proc.returncode != 0 or not os.path.exists(out):
-            sys.stderr.write(err)
+            sys.stderr.write(Path(args.log).read_text()[-3000:])
             return 1
         sends = np.load(out)
 
@@ -145,7 +146,7 @@ def main() -> int:
     intervals = np.diff(sends)
     rows = [
         ("duration", f"{sends[-1] - sends[0]:.0f} s"),
-        ("setpoints sent / expected", f"{len(sends)} / {round((sends[-1] - sends[0]) * RATE_HZ) + 1}"),
+        ("setpoints sent / expected", f"{len(sends)} / {round(args.seconds * RATE_HZ)}"),
         ("setpoint interval, median / p99 / max", f"{percentile_ms(intervals, 50):.1f} / "
                                                   f"{percentile_ms(intervals, 99):.1f} / {1e3 * intervals.max():.1f} ms"),
         ("intervals > 75 ms (1.5 periods)", f"{int(np.sum(intervals > 1.5 / RATE_HZ))}"),
