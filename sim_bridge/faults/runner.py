@@ -5,7 +5,8 @@ Times are wall seconds since the world loop started ("world" clock) or since eve
 filter ask about (`active`, `impairment`); the process faults are actions `drive` takes on time:
 
 - `service_kill`: SIGKILL the drone's service; after `restart_after_s` (systemd's RestartSec, 1 s in
-  deploy/pacnav-onboard@.service) start it again with the same config, as `Restart=on-failure` does.
+  deploy/pacnav-onboard@.service), once the killed process has exited, start it again with the same
+  config, as `Restart=on-failure` does.
 - `autopilot_reboot`: the vehicle's autopilot goes silent for `gap_s` and comes back booted afresh
   (disarmed, its boot mode, its boot clock reset); the airframe keeps its state.
 - `zenoh_restart`: the simulator's Zenoh session (every drone's sensor publisher and the rendezvous
@@ -129,6 +130,7 @@ class FaultRunner:
         targets = fault.targets(self.uavs)
         if fault.kind == "service_kill":
             for i in targets:
+                await h.services[i].process.wait()   # as systemd, restart once the killed process is gone
                 self.restarts += 1
                 h.services[i] = await h.respawn(i, self.restarts)
         elif fault.kind == "autopilot_reboot":
