@@ -102,6 +102,7 @@ def _parser() -> Parser:
     sitl.add_argument("--mavlink-signing", action="store_true",
                       help="MAVLink 2 signing: one key per vehicle, unsigned frames refused (docs/mavlink.md)")
     sitl.add_argument("--force", action="store_true", help=force)
+    sitl.add_argument("--faults", type=Path, help="fault plan TOML to apply (docs/faults.md); needs --spawn")
 
     tune = command("tune", "search the controller's config keys (Optuna TPE), validate the best",
                    "Search the onboard config keys that declare a search range, for one controller, with "
@@ -259,8 +260,17 @@ def cmd_sitl(args) -> int:
     config = load_config(args.config) if args.config else None
     run_seed = scenario.seed if args.seed is None else args.seed
     out = output_dir(args, "--out", args.out, Path("out") / f"sitl-{scenario.name}-seed{run_seed}")
+    faults = None
+    if args.faults is not None:
+        from .faults.plan import load_plan
+        from .world import uav_name
+
+        if not args.spawn:
+            print("pacnav-sim sitl: --faults needs --spawn (the faults act on the services it starts)", file=sys.stderr)
+            return 2
+        faults = load_plan(args.faults, [uav_name(k) for k in range(scenario.swarm.count)])
     return int(run_sitl(args.scenario, args.spawn, out, flavour=Flavour(args.flavour), config=config,
-                        seed=args.seed, mavlink_signing=args.mavlink_signing) or 0)
+                        seed=args.seed, mavlink_signing=args.mavlink_signing, faults=faults) or 0)
 
 
 def cmd_tune(args) -> int:

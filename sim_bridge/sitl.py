@@ -84,6 +84,7 @@ class _Run:
     base_config: OnboardConfig | None
     scenario_path: Path
     mavlink_signing: bool = False
+    faults: object | None = None          # sim_bridge.faults.plan.FaultPlan
     started_wall_s: float = dataclasses.field(default_factory=time.perf_counter)
     interrupted: str | None = None
     problems: list[str] = dataclasses.field(default_factory=list)
@@ -93,11 +94,13 @@ def run_sitl(scenario_path: str | Path, spawn: bool = False, out_dir: str | Path
              flavour: Flavour = Flavour.PX4, target_host: str = "127.0.0.1", target_port_base: int = 14540,
              bind_port_base: int = 14580, rate_hz: float = 50.0, zenoh_port: int = ZENOH_PORT,
              startup_timeout_s: float = STARTUP_TIMEOUT_S, stop_timeout_s: float = STOP_TIMEOUT_S,
-             config: OnboardConfig | None = None, seed: int | None = None, mavlink_signing: bool = False) -> int:
+             config: OnboardConfig | None = None, seed: int | None = None, mavlink_signing: bool = False,
+             faults=None) -> int:
     """Run the full stack (see the module docstring); returns the exit code. `config` is the onboard
     config every service starts from (default: the built-in one); `seed` overrides the scenario's.
     `mavlink_signing`: one fresh key per vehicle (DIR/uavN.key, mode 600), provisioned in its emulator
-    by SETUP_SIGNING with signing required (PX4 MAV_SIGN_CFG = 2), and named in its service's config."""
+    by SETUP_SIGNING with signing required (PX4 MAV_SIGN_CFG = 2), and named in its service's config.
+    `faults` is a `sim_bridge.faults.plan.FaultPlan` to apply (docs/faults.md)."""
     scenario, world, sensor_rngs = load_world(scenario_path, seed)
     n = scenario.swarm.count
     out = Path(out_dir if out_dir is not None else "out/sitl")
@@ -120,7 +123,7 @@ def run_sitl(scenario_path: str | Path, spawn: bool = False, out_dir: str | Path
             warm_up(config or OnboardConfig())
         print(f"sitl: pipeline kernels ready in {time.monotonic() - started:.1f} s", flush=True)
     run = _Run(scenario, world, ports, flavour, out, spawn, rate_hz, startup_timeout_s, stop_timeout_s,
-               sensor_rngs, config, Path(scenario_path), mavlink_signing)
+               sensor_rngs, config, Path(scenario_path), mavlink_signing, faults)
     return asyncio.run(_main(run))
 
 
@@ -169,6 +172,13 @@ async def _main(run: _Run) -> int:
                                bind_port_base=ports.bind_base) for v in vehicles]
     _write_endpoints(run, vehicles, endpoints)
     key_files = _provision_signing(run, emulators, now_s) if run.mavlink_signing else None
+    faults = None
+    if run.faults is not None:
+        from .faults.session import FaultSession, setpoint_bound_s
+
+        faults = FaultSession(run.faults, uavs, (run.base_config or OnboardConfig()).service.scan_timeout_s,
+                              setpoint_bound_s(emulators[0]))
+        endpoints = faults.route(endpoints)
     config_paths = write_service_configs(scenario, world, ports, run.out, base=run.base_config, flavour=run.flavour,
                                          signing_key_files=key_files)
     takeoff_m = scenario.planner_settings(run.base_config.planner if run.base_config else None).altitude_m
@@ -204,42 +214,61 @@ async def _main(run: _Run) -> int:
     services: list[ServiceProcess] = []
     sim = None
     try:
-        with ZenohHub(ports.zenoh_endpoint, uavs, on_telemetry=from_zenoh) as hub:
-            async with EmulatorServer(emulators, endpoints, rate_hz=run.rate_hz) as server:
-                sim = SwarmWorld(scenario, world, emulators, params, episode, start_s=time.monotonic(),
-                                 detect_rng=run.sensor_rngs[0], lidar_rng=run.sensor_rngs[1],
-                                 odometry_rng=run.sensor_rngs[2])
-                watch.t0_s = time.time()
-                ticker = asyncio.create_task(_tick(sim, server, hub, run.rate_hz, ended), name="sitl-world")
-                try:
-                    if run.spawn:
-                        for uav, path in zip(uavs, config_paths):
-                            services.append(await spawn_service(uav, path, run.out / f"{uav}.log"))
-                        (run.out / "pids.json").write_text(json.dumps(
-                            {"sitl": os.getpid(), "services": {s.uav: s.pid for s in services}}, indent=2) + "\n")
-                        print(f"started {n} pacnav-onboard services (configs and logs: {run.out}/uavN.toml, "
-                              f"uavN.log)", flush=True)
-                    else:
-                        print(f"serving until interrupted; start services with: pacnav-onboard --config "
-                              f"{run.out}/uavN.toml", flush=True)
-                    await _supervise(run, sim, ticker, stop, ended, services)
-                    if services:
-                        await stop_services(services, run.stop_timeout_s)
-                finally:
-                    kill_all_now(services)
-                    ticker.cancel()
+        async with contextlib.AsyncExitStack() as stack:
+            hub = stack.enter_context(ZenohHub(ports.zenoh_endpoint, uavs, on_telemetry=from_zenoh))
+            server = await stack.enter_async_context(EmulatorServer(emulators, endpoints, rate_hz=run.rate_hz))
+            if faults is not None:
+                await stack.enter_async_context(faults)
+            sensor_period_s = 1.0 / max(scenario.sensors.detections.rate_hz, scenario.sensors.lidar.rate_hz)
+            sim = SwarmWorld(scenario, world, emulators, params, episode, start_s=time.monotonic(),
+                             detect_rng=run.sensor_rngs[0], lidar_rng=run.sensor_rngs[1],
+                             odometry_rng=run.sensor_rngs[2], max_step_s=sensor_period_s)
+            watch.t0_s = time.time()
+            ticker = asyncio.create_task(_tick(sim, server, hub, run.rate_hz, ended, faults), name="sitl-world")
+            driver = None
+            try:
+                if run.spawn:
+                    for uav, path in zip(uavs, config_paths):
+                        services.append(await spawn_service(uav, path, run.out / f"{uav}.log"))
+                    (run.out / "pids.json").write_text(json.dumps(
+                        {"sitl": os.getpid(), "services": {s.uav: s.pid for s in services}}, indent=2) + "\n")
+                    print(f"started {n} pacnav-onboard services (configs and logs: {run.out}/uavN.toml, "
+                          f"uavN.log)", flush=True)
+                    if faults is not None:
+                        async def respawn(i: int, count: int) -> ServiceProcess:
+                            log_path = run.out / f"{uavs[i]}.restart{count}.log"
+                            print(f"faults: restarting {uavs[i]} (log {log_path})", flush=True)
+                            return await spawn_service(uavs[i], config_paths[i], log_path)
+
+                        driver = faults.drive(sim, services, server.endpoints, hub, respawn)
+                else:
+                    print(f"serving until interrupted; start services with: pacnav-onboard --config "
+                          f"{run.out}/uavN.toml", flush=True)
+                await _supervise(run, sim, ticker, stop, ended, services)
+                if driver is not None:
+                    driver.cancel()
                     with contextlib.suppress(asyncio.CancelledError):
-                        await ticker
+                        await driver
+                if services:
+                    await stop_services(services, run.stop_timeout_s)
+            finally:
+                if driver is not None:
+                    driver.cancel()
+                kill_all_now(services)
+                ticker.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await ticker
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
         kill_all_now(services)
-    return _report(run, sim, watch, services)
+    return _report(run, sim, watch, services, faults)
 
 
-async def _tick(sim, server: EmulatorServer, hub, rate_hz: float, ended: asyncio.Event) -> None:
+async def _tick(sim, server: EmulatorServer, hub, rate_hz: float, ended: asyncio.Event, faults=None) -> None:
     """The real-time world loop: absolute deadlines at `rate_hz`; after a stall it resynchronises
-    instead of bursting (the world integrates the elapsed time in sub-steps)."""
+    instead of bursting (the world integrates the elapsed time in sub-steps). With `faults`, the
+    sensor outputs pass through the fault plan's sensor faults and every tick feeds its monitor."""
     period_s = 1.0 / rate_hz
     last_s = deadline_s = time.monotonic()
     next_report_s = 0.0
@@ -254,49 +283,66 @@ async def _tick(sim, server: EmulatorServer, hub, rate_hz: float, ended: asyncio
         last_s = now_s
         for endpoint in server.endpoints:
             endpoint.send(endpoint.emulator.telemetry(now_s))
-        if out.frames is not None or out.scans is not None:
+        if faults is not None:
+            frames, scans = faults.publish(hub, out, now_s - sim.start_s)
+            faults.observe(sim, now_s)
+        elif out.frames is not None or out.scans is not None:
             frames, scans = hub.publish(out)
-            sim.frames_published += frames
-            sim.scans_published += scans
+        else:
+            frames = scans = 0
+        sim.frames_published += frames
+        sim.scans_published += scans
         episode = sim.episode
-        elapsed = episode.elapsed_s(now_s - sim.start_s)
+        elapsed = episode.elapsed_s(sim.world_s)
         if elapsed is not None and not episode.ended and elapsed >= next_report_s:
             if next_report_s == 0.0:
                 first, last = min(episode.airborne_at_s), max(episode.airborne_at_s)
                 print(f"all {sim.count} drones airborne {last:.1f} s after the world started (first {first:.1f} s): "
                       "episode clock started", flush=True)
             else:
-                _progress(sim, elapsed)
+                _progress(sim, elapsed, now_s - sim.start_s)
             next_report_s += PROGRESS_EVERY_S
         if episode.ended and not ended.is_set():
             ended.set()
 
 
-def _progress(sim, elapsed_s: float) -> None:
+def _progress(sim, elapsed_s: float, wall_s: float) -> None:
     positions = np.array([e.state.position_world_m[:2] for e in sim.emulators])
     distance = np.linalg.norm(positions - sim.world.goal_m, axis=1)
     inside = int(np.sum(distance <= sim.episode.arrival_radius_m))
+    behind = (f"; running behind real time: the world's clock slowed by {sim.truncated_s:.1f} s of "
+              f"{wall_s:.0f} s" if sim.truncated_s > 0.5 else "")
     print(f"  t = {elapsed_s:5.1f} s: {inside}/{sim.count} within the arrival radius; distance to goal "
-          f"{distance.min():.1f}..{distance.max():.1f} m", flush=True)
+          f"{distance.min():.1f}..{distance.max():.1f} m{behind}", flush=True)
 
 
 async def _supervise(run: _Run, sim, ticker: asyncio.Task, stop: asyncio.Event, ended: asyncio.Event,
                      services: list[ServiceProcess]) -> None:
-    """Wait until the episode ends (with --spawn), an interrupt, a service exits, or the world loop fails."""
+    """Wait until the episode ends (with --spawn), an interrupt, a service exits, or the world loop fails.
+    A service a fault plan killed is not a misbehaviour: its restart (in place in `services`) is watched."""
     waits = {asyncio.create_task(stop.wait(), name="interrupt"), ticker}
     if run.spawn:
         waits.add(asyncio.create_task(ended.wait(), name="episode"))
-        exits = {asyncio.create_task(s.process.wait(), name=f"exit:{s.uav}"): s for s in services}
-        waits |= set(exits)
-    else:
-        exits = {}
+    exits: dict[asyncio.Task, ServiceProcess] = {}
+    watched: set[int] = set()   # ids of the ServiceProcess objects with an exit task
     try:
-        done, _ = await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+        while True:
+            for s in services:
+                if id(s) not in watched:
+                    watched.add(id(s))
+                    exits[asyncio.create_task(s.process.wait(), name=f"exit:{s.uav}")] = s
+            done, _ = await asyncio.wait(waits | set(exits), return_when=asyncio.FIRST_COMPLETED,
+                                         timeout=0.5)
+            for task in [t for t in done if t in exits and exits[t].killed_by_fault]:
+                done.discard(task)
+                del exits[task]
+            if done:
+                break
     finally:
-        for task in waits:
+        for task in waits | set(exits):
             if task is not ticker:
                 task.cancel()
-    t_s = time.monotonic() - sim.start_s
+    t_s = sim.world_s
     if ticker in done:
         ticker.result()   # the world loop crashed: raise its error
         raise RuntimeError("the world loop stopped")
@@ -311,7 +357,7 @@ async def _supervise(run: _Run, sim, ticker: asyncio.Task, stop: asyncio.Event, 
     sim.stop_recording(t_s)
 
 
-def _report(run: _Run, sim, watch, services: list[ServiceProcess]) -> int:
+def _report(run: _Run, sim, watch, services: list[ServiceProcess], faults=None) -> int:
     from pacnav_onboard import code_revision
     from pacnav_onboard.config.schema import to_mapping
 
@@ -328,7 +374,7 @@ def _report(run: _Run, sim, watch, services: list[ServiceProcess]) -> int:
     if episode.start_s is None:
         outcome = dataclasses.replace(outcome, success=False, time_to_goal_s=None)
     for s in services:
-        if s.exited_early:
+        if s.exited_early or s.killed_by_fault:
             continue
         if s.killed:
             run.problems.append(f"{s.uav} did not exit within {run.stop_timeout_s:g} s of SIGTERM: killed")
@@ -346,6 +392,8 @@ def _report(run: _Run, sim, watch, services: list[ServiceProcess]) -> int:
     metrics = describe_runs(summarize([summary], scenario.name, "pacnav", scenario.seed, wall_s),
                             scenario_file=str(run.scenario_path), scenario=to_mapping(scenario),
                             config=to_mapping(run.base_config or OnboardConfig()), code=code_revision())
+    if faults is not None:
+        metrics["faults"] = faults.report()
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")
     result = RunResult(scenario.name, "pacnav (sitl)", scenario.seed, world, scenario.arrival_radius_m,
                        scenario.swarm.body_radius_m, times, positions[..., :2], switches, outcome, wall_s,
@@ -368,7 +416,8 @@ def _report(run: _Run, sim, watch, services: list[ServiceProcess]) -> int:
                                                                                np.flatnonzero(world.informed)]},
         "services": [s.as_json() for s in services],
         "world_loop": {"rate_hz": run.rate_hz, "ticks": sim.ticks, "late_ticks": sim.late_ticks,
-                       "truncated_s": sim.truncated_s, "frames_published": sim.frames_published,
+                       "truncated_s": sim.truncated_s, "behind_real_time": sim.truncated_s > 0.5,
+                       "max_step_s": sim.max_step_s, "world_s": sim.world_s, "frames_published": sim.frames_published,
                        "scans_published": sim.scans_published},
         "telemetry": {"received": watch.received, "phases_at_world_s": watch.phases,
                       "target_switches": watch.switches, "rejected": watch.rejected,
@@ -378,6 +427,10 @@ def _report(run: _Run, sim, watch, services: list[ServiceProcess]) -> int:
     (out / "sitl.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
 
     _print_outcome(run, outcome, episode, sim_time_s, services)
+    if sim.truncated_s > 0.5:
+        print(f"  world loop: ran behind real time by {sim.truncated_s:.1f} s of {wall_s:.0f} s (the machine could "
+              f"not keep up; the world's clock slowed rather than step more than {sim.max_step_s:g} s per tick)",
+              flush=True)
     print(f"wrote {out / 'metrics.json'}, {png} and {out / 'sitl.json'}", flush=True)
     for problem in run.problems:
         print(f"problem: {problem}", file=sys.stderr, flush=True)

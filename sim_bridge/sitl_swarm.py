@@ -5,7 +5,10 @@ report on the truth to each drone's service over Zenoh.
 Per world tick (real time, `rate_hz`, 50 Hz by default) `SwarmWorld.step`:
   1. asks every `VehicleEmulator` for its flight controller's velocity and heading (`control`),
   2. advances the whole fleet with `world_step.WorldStep` (the in-process simulator's dynamics, the
-     scenario's [dynamics]), in sub-steps of at most `max_substep_s` when the loop was late,
+     scenario's [dynamics]), in sub-steps of at most `max_substep_s` when the loop was late, and by at
+     most `max_step_s` (one sensor period in the SITL): a loop that cannot keep real time slows the
+     world's clock instead of letting the vehicles fly ahead of the sensors that report on them; how
+     far the world fell behind is `truncated_s`,
   3. hands every emulator its stepped vehicle back (`set_state`: the ground stops it),
   4. records the positions (the trajectory the metrics and the plot are computed from),
   5. fires the detection and LiDAR sensors that are due (`WorldStep.sense`, as the in-process
@@ -124,9 +127,11 @@ class SwarmWorld:
         self.recording = True
         self.ticks = 0
         self.late_ticks = 0          # ticks that needed sub-steps (the loop was late)
-        self.truncated_s = 0.0       # world time not integrated because a stall exceeded max_step_s
+        self.truncated_s = 0.0       # wall time not integrated because a tick exceeded max_step_s
+        self.world_s = 0.0           # the world's clock: integrated time since the start
         self.frames_published = 0
         self.scans_published = 0
+        self.commands_enu_m_s = np.zeros((len(self.emulators), 3))   # what each flight controller last asked
         self._record(0.0)
 
     @property
@@ -142,8 +147,8 @@ class SwarmWorld:
             self.positions_m.append(self._fleet().positions_world_m.copy())
 
     def step(self, now_s: float, dt_s: float, stamp_s: float) -> SensorOutput:
-        """Advance the world to `now_s` (the emulators' clock) by `dt_s`; `stamp_s` is the UNIX time the
-        sensor outputs are stamped with."""
+        """Advance the world by `dt_s` of the emulators' clock at `now_s` (by at most `max_step_s`);
+        `stamp_s` is the UNIX time the sensor outputs are stamped with."""
         self.ticks += 1
         n = self.count
         commands, yaws = np.zeros((n, 3)), np.full(n, np.nan)
@@ -152,6 +157,7 @@ class SwarmWorld:
             commands[i] = velocity
             if yaw is not None:
                 yaws[i] = yaw
+        self.commands_enu_m_s = commands
         if dt_s > self.max_step_s:
             self.truncated_s += dt_s - self.max_step_s
             dt_s = self.max_step_s
@@ -162,7 +168,8 @@ class SwarmWorld:
         for i, emulator in enumerate(self.emulators):
             emulator.set_state(fleet.vehicle(i))
 
-        t_s = now_s - self.start_s
+        self.world_s += dt_s
+        t_s = self.world_s
         self._record(t_s)
         truth = self._fleet()   # as the emulators keep it: the ground has stopped what sank below it
         out = self._world_step.sense(truth, t_s, stamp_s)
@@ -238,30 +245,44 @@ class ZenohHub(ZenohSession):
     def __enter__(self) -> ZenohHub:
         super().__enter__()
         try:
-            if self._on_telemetry is not None:
-                callback = self._on_telemetry
-                self._subscriptions.enter_context(self.subscription(
-                    f"{self.settings.key_prefix}/*/{Channel.TELEMETRY.value}",
-                    lambda payload: callback(payloads.decode_telemetry(payload))))
+            self._subscribe()
         except BaseException:
             super().__exit__(None, None, None)
             raise
         return self
 
+    def _subscribe(self) -> None:
+        if self._on_telemetry is not None:
+            callback = self._on_telemetry
+            self._subscriptions.enter_context(self.subscription(
+                f"{self.settings.key_prefix}/*/{Channel.TELEMETRY.value}",
+                lambda payload: callback(payloads.decode_telemetry(payload))))
+
     def __exit__(self, *exc) -> None:
         self._subscriptions.close()
         super().__exit__(*exc)
 
+    def pause(self) -> None:
+        """Close the session (a Zenoh peer restart, sim_bridge.faults); `resume` opens it again."""
+        self.__exit__(None, None, None)
+
+    def resume(self) -> None:
+        self.__enter__()
+
+    def publish_one(self, i: int, channel: Channel, item) -> bool:
+        """Publish drone `i`'s detection frame or scan; False while the session is closed."""
+        if not self.is_open:
+            return False
+        encode = payloads.encode_detections if channel is Channel.DETECTIONS else payloads.encode_scan
+        self.put(key_expr(self.settings, self.uavs[i], channel), encode(item))
+        return True
+
     def publish(self, output: SensorOutput) -> tuple[int, int]:
         """Publish one tick's sensor outputs; returns (frames, scans) published."""
         frames = scans = 0
-        if not self.is_open:
-            return 0, 0
-        for i, uav in enumerate(self.uavs):
+        for i in range(len(self.uavs)):
             if output.frames is not None:
-                self.put(key_expr(self.settings, uav, Channel.DETECTIONS), payloads.encode_detections(output.frames[i]))
-                frames += 1
+                frames += self.publish_one(i, Channel.DETECTIONS, output.frames[i])
             if output.scans is not None:
-                self.put(key_expr(self.settings, uav, Channel.SCAN), payloads.encode_scan(output.scans[i]))
-                scans += 1
+                scans += self.publish_one(i, Channel.SCAN, output.scans[i])
         return frames, scans

@@ -227,6 +227,21 @@ class ZenohSettings:
     listen: tuple[str, ...] = param((), "endpoints to listen on, e.g. tcp/127.0.0.1:7447", check=listen_endpoint_error)
     connect: tuple[str, ...] = param(("tcp/127.0.0.1:7447",), "endpoints to connect to", check=zenoh_endpoint_error)
     key_prefix: str = param("pacnav", "key expressions are <key_prefix>/<uav>/...", check=key_prefix_error)
+    tls_root_ca_certificate: str = param(
+        "", "TLS (endpoints tls/HOST:PORT): CA certificate (PEM file) that must sign the other side's certificate")
+    tls_certificate: str = param("", "TLS: this node's certificate (PEM file), shown when listening (and connecting, with mTLS)")
+    tls_private_key: str = param("", "TLS: the private key (PEM file) of tls_certificate")
+    tls_mutual: bool = param(False, "mutual TLS: both sides show a certificate signed by tls_root_ca_certificate")
+
+    def __post_init__(self) -> None:
+        tls_endpoints = [e for e in (*self.listen, *self.connect) if e.startswith("tls/")]
+        if tls_endpoints and not self.tls_root_ca_certificate:
+            raise ValueError(f"tls endpoints ({', '.join(tls_endpoints)}) need tls_root_ca_certificate")
+        if self.tls_root_ca_certificate and not tls_endpoints:
+            raise ValueError("tls_root_ca_certificate is set but no listen or connect endpoint is tls/HOST:PORT")
+        needs_own = any(e.startswith("tls/") for e in self.listen) or (self.tls_mutual and tls_endpoints)
+        if needs_own and not (self.tls_certificate and self.tls_private_key):
+            raise ValueError("listening on tls/ (or mutual TLS) needs tls_certificate and tls_private_key")
 
 
 @dataclass(frozen=True)
@@ -255,6 +270,9 @@ class ServiceSettings:
         16, "detection frames buffered between ticks; beyond this the oldest are dropped and counted", ge=1, le=1024)
     log_interval_s: float = param(
         5.0, "a repeating log line (rejects, drops, failsafes) is printed at most once per this, s", gt=0)
+    stale_share_of_clearance: float = param(
+        0.25, "overload: a command covers at most this share of the clearance while its inputs are old "
+        "(capture to command, plus a period and the loop's lateness; docs/faults.md)", gt=0, le=1)
 
 
 @dataclass(frozen=True)

@@ -82,9 +82,16 @@ def main(argv: list[str] | None = None) -> int:
     config = _loaded(args.config)
     if config is None:
         return 2
-    from pacnav_onboard.service.service import run   # the asyncio shell and its drivers load only when the service runs
+    from drivers.zenoh_tls import TlsConfigError, check_tls
+    # the asyncio shell and its drivers load only when the service runs
+    from pacnav_onboard.service.service import end_process, run
 
-    return run(config)
+    try:
+        check_tls(config.zenoh)   # a bad certificate is a configuration error: one line, exit 2, no restart
+    except TlsConfigError as exc:
+        print(f"pacnav-onboard: {exc}", file=sys.stderr)
+        return 2
+    end_process(run(config))
 
 
 if __name__ == "__main__":
