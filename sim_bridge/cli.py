@@ -4,6 +4,9 @@
     pacnav-sim batch --scenario FILE --runs R [--controller NAME] [--seed S] --json FILE [--workers W]
     pacnav-sim sitl  --scenario FILE [--spawn] [--out DIR]
     pacnav-sim tune  --scenario FILE... --trials N --storage sqlite:///FILE.db [--controller NAME] [--out FILE]
+    pacnav-sim replay FILE.mcap [--uav NAME] [--config OTHER.toml] [--out DIR]
+    pacnav-sim plot FILE.mcap [--out FILE.png]
+    pacnav-sim mcap-info FILE.mcap
 
 `run` and `batch` fly the in-process simulator; `sitl` runs the full stack (MAVLink bridge plus, with
 --spawn, one onboard service per drone); `tune` searches the onboard config (`sim_bridge.tune`). `--config` gives the onboard config every drone starts from.
@@ -40,6 +43,7 @@ def _parser() -> argparse.ArgumentParser:
     run = commands.add_parser("run", help="one run: metrics.json and run.png in --out")
     common(run)
     run.add_argument("--out", type=Path, default=Path("out"), help="output directory (default: out)")
+    run.add_argument("--record", type=Path, help="also record the episode to this MCAP file (docs/recording.md)")
 
     batch = commands.add_parser("batch", help="Monte Carlo: R runs with seeds S, S+1, ...; metrics JSON")
     common(batch)
@@ -55,6 +59,10 @@ def _parser() -> argparse.ArgumentParser:
     sitl.add_argument("--seed", type=int, help="seed (default: the scenario's)")
     sitl.add_argument("--config", type=Path, help="onboard config every service starts from (default: built-in)")
     sitl.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4", help="emulated autopilot (default px4)")
+    sitl.add_argument("--record", type=Path, metavar="DIR",
+                      help="record the world (DIR/world.mcap) and every service (DIR/uavN.mcap)")
+    sitl.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
+                      help="serve the whole swarm live to Foxglove (default 127.0.0.1:8765)")
 
     tune = commands.add_parser("tune", help="search the controller's config keys (Optuna TPE), validate the best")
     tune.add_argument("--scenario", required=True, nargs="+", type=Path, help="scenario TOML file(s) to tune on")
@@ -71,6 +79,19 @@ def _parser() -> argparse.ArgumentParser:
     tune.add_argument("--sampler-seed", type=int, default=0, help="seed of the TPE sampler (default 0)")
     tune.add_argument("--workers", type=int, default=1, help="worker processes (default 1; 0 = all cores)")
     tune.add_argument("--out", type=Path, default=Path("out/best.toml"), help="best config (default out/best.toml)")
+
+    replay = commands.add_parser("replay", help="feed a recording's inputs through a fresh pipeline, compare")
+    replay.add_argument("file", type=Path, help="MCAP recording (pacnav-sim run --record, pacnav-onboard --record)")
+    replay.add_argument("--uav", action="append", help="replay only this drone (repeatable; default: all)")
+    replay.add_argument("--config", type=Path, help="replace these keys of the recorded config (TOML)")
+    replay.add_argument("--out", type=Path, help="write the replayed flight as DIR/replay.mcap and DIR/replay.png")
+
+    plot = commands.add_parser("plot", help="the run plot of a recorded pacnav-sim run or SITL world")
+    plot.add_argument("file", type=Path, help="MCAP recording with the world (run --record, sitl --record)")
+    plot.add_argument("--out", type=Path, help="PNG to write (default: next to the recording)")
+
+    info = commands.add_parser("mcap-info", help="message count and rate per channel of a recording")
+    info.add_argument("file", type=Path, help="MCAP recording")
     return parser
 
 
@@ -112,14 +133,14 @@ def cmd_run(args) -> int:
 
     scenario, config = _load(args)
     started = time.perf_counter()
-    result = run_episode(scenario, args.seed, args.controller, config)
+    result = run_episode(scenario, args.seed, args.controller, config, record=args.record)
     metrics = summarize([result.summary()], scenario.name, result.controller, result.seed,
                         time.perf_counter() - started)
     _write_json(args.out / "metrics.json", metrics)
     png = plot_run(result, args.out / "run.png")
     print(_headline(metrics))
     print(_failure_line(metrics))
-    print(f"wrote {args.out / 'metrics.json'} and {png}")
+    print(f"wrote {args.out / 'metrics.json'} and {png}" + (f"; recorded {args.record}" if args.record else ""))
     return 0
 
 
@@ -145,7 +166,7 @@ def cmd_sitl(args) -> int:
 
     config = load_config(args.config) if args.config else None
     return int(run_sitl(args.scenario, args.spawn, args.out, flavour=Flavour(args.flavour), config=config,
-                        seed=args.seed) or 0)
+                        seed=args.seed, record_dir=args.record, foxglove=args.foxglove) or 0)
 
 
 def cmd_tune(args) -> int:
@@ -154,10 +175,72 @@ def cmd_tune(args) -> int:
     return run_tune(args)
 
 
+def _read(path: Path):
+    from drivers.recording.reading import read_recording
+
+    recording = read_recording(path)
+    if not recording.complete:
+        print(f"{path}: not closed ({recording.error or 'ends early'}): read up to its last complete chunk",
+              file=sys.stderr)
+    return recording
+
+
+def cmd_replay(args) -> int:
+    from pacnav_onboard.config.schema import read_toml
+
+    from .replay import plot_replay, replay, report
+
+    recording = _read(args.file)
+    uavs = args.uav or recording.uavs()
+    unknown = sorted(set(uavs) - set(recording.uavs()))
+    if unknown or not uavs:
+        print(f"pacnav-sim replay: {args.file} records {', '.join(recording.uavs()) or 'no pipeline'}; "
+              f"not {', '.join(unknown)}", file=sys.stderr)
+        return 2
+    overrides = read_toml(args.config) if args.config else None
+    out = None if args.out is None else args.out / "replay.mcap"
+    results = replay(recording, uavs, overrides, out)
+    for line in report(results):
+        print(line)
+    if args.out is not None:
+        png = plot_replay(results, args.out / "replay.png")
+        print(f"wrote {out} and {png}")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from .flight_recording import WORLD_METADATA, load_run
+    from .plots import plot_run
+
+    recording = _read(args.file)
+    if WORLD_METADATA not in recording.metadata:
+        print(f"pacnav-sim plot: {args.file} has no world (record with pacnav-sim run --record or sitl --record)",
+              file=sys.stderr)
+        return 2
+    png = plot_run(load_run(recording), args.out or args.file.with_suffix(".png"))
+    print(f"wrote {png}")
+    return 0
+
+
+def cmd_mcap_info(args) -> int:
+    from drivers.recording.reading import channel_stats
+
+    recording = _read(args.file)
+    stats = channel_stats(recording)
+    width = max((len(s.topic) for s in stats), default=5)
+    print(f"{args.file}: {len(recording.messages)} messages on {len(stats)} channels, "
+          f"{'complete' if recording.complete else 'cut short'}; metadata: {', '.join(recording.metadata) or 'none'}")
+    print(f"{'topic':<{width}}  {'schema':<26} {'encoding':<9} {'messages':>9} {'rate Hz':>8}")
+    for s in stats:
+        print(f"{s.topic:<{width}}  {s.schema_name:<26} {s.message_encoding:<9} {s.count:>9} {s.rate_hz:>8.2f}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return {"run": cmd_run, "batch": cmd_batch, "sitl": cmd_sitl, "tune": cmd_tune}[args.command](args)
+        return {"run": cmd_run, "batch": cmd_batch, "sitl": cmd_sitl, "tune": cmd_tune, "replay": cmd_replay,
+                "plot": cmd_plot, "mcap-info": cmd_mcap_info}[args.command](args)
     except SettingsError as exc:
         print(exc, file=sys.stderr)
         return 2

@@ -23,6 +23,7 @@ import multiprocessing
 import time
 from dataclasses import dataclass
 from functools import partial
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -110,12 +111,14 @@ def run_rngs(seed: int) -> list[np.random.Generator]:
 
 
 def run_episode(scenario: Scenario, seed: int | None = None, controller: str | None = None,
-                config: OnboardConfig | None = None, probe: Probe | None = None) -> RunResult:
+                config: OnboardConfig | None = None, probe: Probe | None = None,
+                record: str | Path | None = None) -> RunResult:
     """Fly one episode. `seed` defaults to the scenario's, `controller` as `controller_name` resolves it,
     `config` (the onboard config every drone starts from) to the onboard defaults. `probe`, if given, is
     called after the pipelines' step of every tick with the world, the time, the true positions (N, 3) and
     yaws (N,) in the world frame, each drone's own local position (N, 3) and the pipelines' diagnostics:
-    for measurements against ground truth that the metrics do not need (`continuity.ContinuityProbe`)."""
+    for measurements against ground truth that the metrics do not need (`continuity.ContinuityProbe`).
+    `record`, if given, is the MCAP file the episode is recorded to (`flight_recording.SimRecording`)."""
     started = time.perf_counter()
     seed = scenario.seed if seed is None else seed
     base = OnboardConfig() if config is None else config
@@ -142,10 +145,17 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
     frames: list[list[DetectionFrame]] = no_detections
     scans: list[Scan | None] = [None] * n
     goal, radius = world.goal_m, scenario.arrival_radius_m
+    recording = None
+    if record is not None:
+        from .flight_recording import SimRecording   # mcap and foxglove only when recording
+
+        recording = SimRecording(record, scenario, world, [p.config for p in pipelines], controller, seed)
 
     last = ticks
     for k, t in enumerate(times[:-1].tolist()):
         positions, yaws = fleet.positions_world_m, fleet.yaws_rad
+        if recording is not None:
+            recording.truth(t, positions, yaws, fleet.local_positions_enu_m())
         sensed = world_step.sense(fleet, t, t)
         if sensed.frames is not None:
             frames = [[f] for f in sensed.frames]
@@ -157,7 +167,10 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
         states = zip(fleet.local_positions_enu_m(), fleet.velocities_world_m_s, yaws.tolist())
         for i, (pipeline, (local, velocity, yaw), own_frames, scan) in enumerate(
                 zip(pipelines, states, frames, scans)):
-            out = pipeline.step(OwnState(t, local, velocity, yaw), own_frames, scan, t)
+            own = OwnState(t, local, velocity, yaw)
+            out = pipeline.step(own, own_frames, scan, t)
+            if recording is not None:
+                recording.step(i, t, own, own_frames, scan, out, pipeline.histories)
             commands.append(out.command.velocity_enu_m_s)
             yaw_commands.append(out.command.yaw_rad)
             recorder.record(k, i, out.diagnostics, local)
@@ -172,6 +185,9 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
             break
 
     times, trajectory = times[:last + 1], trajectory[:last + 1]
+    if recording is not None:
+        recording.truth(float(times[-1]), fleet.positions_world_m, fleet.yaws_rad, fleet.local_positions_enu_m())
+        recording.close()
     outcome = analyse_run(times, trajectory, world.forest, goal, radius, scenario.swarm.body_radius_m,
                           scenario.run.timeout_s, scenario.sensors.detections.range_m)
     return RunResult(scenario.name, controller, seed, world, radius, scenario.swarm.body_radius_m, times,

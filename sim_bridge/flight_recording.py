@@ -1,0 +1,150 @@
+"""`pacnav-sim run --record FILE.mcap`: the in-process simulator's episode as a flight recording.
+
+The file holds what a drone's service records (`drivers.recording`: each drone's pipeline inputs,
+outputs and view on `/<uav>/...`, its config in the metadata `pacnav.config/<uav>`) plus the world: the
+scenario's draw in the metadata `pacnav.world` (trunks, start points, goal, who is informed), the forest
+as a scene, and every drone's true pose per tick (`/world/truth`, JSON; `/world/drones`, a scene; `/tf`
+from `world` to each drone's local frame). `pacnav-sim replay` and `pacnav-sim plot` read it back
+(`replay.py`, `load_run`).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from drivers.recording.channels import GROUPS, PipelineChannels, encode_json, json_channel, numbers, time_ns
+from drivers.recording.channels import Entry
+from drivers.recording.reading import Recording
+from drivers.recording.view import WORLD_FRAME, drones_scene, forest_scene, foxglove_channel, odom_frame, transforms
+from drivers.recording.writer import McapSink, Recorder
+from pacnav_onboard.config.schema import from_mapping, to_mapping
+from pacnav_onboard.config.settings import OnboardConfig
+from pacnav_onboard.core.messages import OwnState
+
+from .world import Forest, World
+
+WORLD_METADATA = "pacnav.world"
+CONFIG_METADATA = "pacnav.config/"
+
+TRUTH = json_channel("/world/truth", "world", "pacnav.Truth", {
+    "t_s": {"type": "number"}, "positions_world_m": {"type": "array", "items": {"type": "array"}},
+    "yaws_rad": {"type": "array", "items": {"type": "number"}}})
+
+
+def _scene_channel(topic: str):
+    from foxglove.messages import SceneUpdate
+
+    return foxglove_channel(topic, "world", SceneUpdate)
+
+
+FOREST = _scene_channel("/world/forest")
+DRONES = _scene_channel("/world/drones")
+
+
+def uav_name(i: int) -> str:
+    return f"uav{i + 1}"
+
+
+def config_metadata(uav: str, config: OnboardConfig) -> tuple[str, dict[str, str]]:
+    """The config as exact JSON (floats round-trip), so a replay flies exactly what was flown."""
+    return CONFIG_METADATA + uav, {"json": json.dumps(to_mapping(config))}
+
+
+def config_of(recording: Recording, uav: str) -> OnboardConfig:
+    return from_mapping(OnboardConfig, json.loads(recording.metadata[CONFIG_METADATA + uav]["json"]),
+                        f"{recording.path} ({uav})")
+
+
+def world_metadata(scenario, world: World, controller: str, seed: int) -> dict[str, str]:
+    forest = world.forest
+    return {"json": json.dumps({
+        "scenario": scenario.name, "controller": controller, "seed": seed, "dt_s": scenario.run.dt_s,
+        "arrival_radius_m": scenario.arrival_radius_m, "body_radius_m": scenario.swarm.body_radius_m,
+        "timeout_s": scenario.run.timeout_s, "detection_range_m": scenario.sensors.detections.range_m,
+        "size_m": forest.size_m.tolist(), "centers_m": forest.centers_m.tolist(), "radii_m": forest.radii_m.tolist(),
+        "start_positions_m": world.start_positions_m.tolist(), "informed": world.informed.tolist(),
+        "goal_m": world.goal_m.tolist(), "start_yaw_rad": world.start_yaw_rad})}
+
+
+class SimRecording:
+    """Records one in-process episode into `path`; every submission waits for room (lossless)."""
+
+    def __init__(self, path: str | Path, scenario, world: World, configs: Sequence[OnboardConfig], controller: str,
+                 seed: int, groups: Sequence[str] = GROUPS) -> None:
+        self.uavs = [uav_name(i) for i in range(len(configs))]
+        self.informed = world.informed.tolist()
+        metadata = {WORLD_METADATA: world_metadata(scenario, world, controller, seed)}
+        metadata.update(config_metadata(u, c) for u, c in zip(self.uavs, configs))
+        # no fsync: a simulated flight is not cut by a power loss, and fsync would slow the episode down
+        self.sink = McapSink(path, metadata, groups, fsync=False)
+        self.recorder = Recorder([self.sink], lossless=True)
+        self.drones = [PipelineChannels(u, groups) for u in self.uavs]
+        self.recorder.submit(lambda: [Entry(FOREST, 0, forest_scene(
+            0.0, world.forest.centers_m, world.forest.radii_m, world.goal_m, scenario.arrival_radius_m))])
+
+    @property
+    def paths(self) -> list[Path]:
+        return self.sink.paths
+
+    def step(self, i: int, t_s: float, own_state: OwnState, frames, scan, output, histories) -> None:
+        """Drone i's pipeline step (histories: the pipeline's `PathHistories` after it)."""
+        self.recorder.submit(functools.partial(self.drones[i].step, t_s, own_state, frames, scan, output,
+                                               (histories.track_ids, histories.positions())))
+
+    def truth(self, t_s: float, positions_world_m: np.ndarray, yaws_rad: np.ndarray, local_enu_m: np.ndarray) -> None:
+        """Every drone's true pose at `t_s` (world frame) and where its local frame lies in the world."""
+        self.recorder.submit(functools.partial(self._truth, t_s, np.array(positions_world_m, float),
+                                               np.array(yaws_rad, float), np.array(local_enu_m, float)))
+
+    def _truth(self, t_s: float, positions: np.ndarray, yaws: np.ndarray, local: np.ndarray) -> list[Entry]:
+        t_ns = time_ns(t_s)
+        origins = positions - local   # the odometry's origin (start point plus drift) in the world
+        return [Entry(TRUTH, t_ns, encode_json({"t_s": t_s, "positions_world_m": numbers(positions),
+                                               "yaws_rad": numbers(yaws)})),
+                Entry(DRONES, t_ns, drones_scene(t_s, self.uavs, positions, self.informed)),
+                transforms(t_s, [(WORLD_FRAME, odom_frame(u), o, 0.0) for u, o in zip(self.uavs, origins)])]
+
+    def close(self) -> None:
+        self.recorder.close()
+
+
+def load_run(recording: Recording):
+    """The `runner.RunResult` of a recorded episode (its metrics recomputed from the recorded truth),
+    for `plots.plot_run`; who followed whom from each drone's recorded target."""
+    from .metrics import analyse_run
+    from .runner import RunResult
+
+    meta = json.loads(recording.metadata[WORLD_METADATA]["json"])
+    forest = Forest.from_trees(meta["size_m"], meta["centers_m"], meta["radii_m"])
+    world = World(forest, np.array(meta["start_positions_m"], float), np.array(meta["informed"], bool),
+                  np.array(meta["goal_m"], float), meta["start_yaw_rad"])
+    truth = [m.json() for m in recording.on(TRUTH.topic)]
+    times = np.array([t["t_s"] for t in truth])
+    positions = np.array([t["positions_world_m"] for t in truth], float)[:, :, :2]
+    n = positions.shape[1]
+    offsets = np.full((len(times), n, 2), np.nan)
+    row_of = {t: k for k, t in enumerate(times.tolist())}
+    local: dict[tuple[str, int], np.ndarray] = {}
+    uavs = [uav_name(i) for i in range(n)]
+    for i, uav in enumerate(uavs):
+        for m in recording.on(f"/{uav}/pipeline/input"):
+            d = m.json()
+            local[(uav, d["step"])] = np.array(d["own_state"]["position_enu_m"][:2], float)
+        for m in recording.on(f"/{uav}/pipeline/diagnostics"):
+            d = m.json()
+            k = row_of.get(d["now_s"])
+            if k is not None and d["target_enu_m"] is not None and (uav, d["step"]) in local:
+                offsets[k, i] = np.array(d["target_enu_m"][:2], float) - local[(uav, d["step"])]
+    switches = np.array([sum(m.json()["target_switched"] for m in recording.on(f"/{u}/pipeline/diagnostics"))
+                         for u in uavs], dtype=np.int64)
+    outcome = analyse_run(times, positions, forest, world.goal_m, meta["arrival_radius_m"], meta["body_radius_m"],
+                          meta["timeout_s"], meta["detection_range_m"])
+    has_targets = bool(np.isfinite(offsets).any())
+    return RunResult(meta["scenario"], meta["controller"], meta["seed"], world, meta["arrival_radius_m"],
+                     meta["body_radius_m"], times, positions, switches, outcome, 0.0,
+                     offsets if has_targets else None)
