@@ -17,19 +17,18 @@ from typing import Sequence
 
 import numpy as np
 
-from drivers.recording.channels import GROUPS, PipelineChannels, encode_json, json_channel, numbers, time_ns
-from drivers.recording.channels import Entry
+from drivers.recording.channels import (
+    GROUPS, Entry, PipelineChannels, config_from_metadata, config_metadata, encode_json, json_channel, numbers, time_ns,
+)
 from drivers.recording.reading import Recording
 from drivers.recording.view import WORLD_FRAME, drones_scene, forest_scene, foxglove_channel, odom_frame, transforms
 from drivers.recording.writer import McapSink, Recorder
-from pacnav_onboard.config.schema import from_mapping, to_mapping
 from pacnav_onboard.config.settings import OnboardConfig
 from pacnav_onboard.core.messages import OwnState
 
 from .world import Forest, World
 
 WORLD_METADATA = "pacnav.world"
-CONFIG_METADATA = "pacnav.config/"
 
 TRUTH = json_channel("/world/truth", "world", "pacnav.Truth", {
     "t_s": {"type": "number"}, "positions_world_m": {"type": "array", "items": {"type": "array"}},
@@ -50,14 +49,8 @@ def uav_name(i: int) -> str:
     return f"uav{i + 1}"
 
 
-def config_metadata(uav: str, config: OnboardConfig) -> tuple[str, dict[str, str]]:
-    """The config as exact JSON (floats round-trip), so a replay flies exactly what was flown."""
-    return CONFIG_METADATA + uav, {"json": json.dumps(to_mapping(config))}
-
-
 def config_of(recording: Recording, uav: str) -> OnboardConfig:
-    return from_mapping(OnboardConfig, json.loads(recording.metadata[CONFIG_METADATA + uav]["json"]),
-                        f"{recording.path} ({uav})")
+    return config_from_metadata(recording.metadata, uav, f"{recording.path} ({uav})")
 
 
 def world_metadata(scenario, world: World, controller: str, seed: int) -> dict[str, str]:

@@ -21,9 +21,22 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from pacnav_onboard.config.schema import from_mapping, to_mapping
+from pacnav_onboard.config.settings import OnboardConfig
 from pacnav_onboard.core.messages import DetectionFrame, OwnState, Scan, VelocityCommand
 
 GROUPS = ("inputs", "outputs", "view", "service", "world")
+CONFIG_METADATA = "pacnav.config/"
+
+
+def config_metadata(uav: str, config: OnboardConfig) -> tuple[str, dict[str, str]]:
+    """Drone `uav`'s config as a metadata record, in exact JSON (floats round-trip), so that a replay
+    flies exactly what was flown with nothing but the file."""
+    return CONFIG_METADATA + uav, {"json": json.dumps(to_mapping(config))}
+
+
+def config_from_metadata(metadata: dict[str, dict[str, str]], uav: str, source: str = "") -> OnboardConfig:
+    return from_mapping(OnboardConfig, json.loads(metadata[CONFIG_METADATA + uav]["json"]), source)
 
 
 @dataclass(frozen=True)

@@ -230,6 +230,43 @@ class ServiceSettings:
         5.0, "a repeating log line (rejects, drops, failsafes) is printed at most once per this, s", gt=0)
 
 
+#: the channel groups a recording may hold (drivers/recording/channels.py)
+RecordChannel = Literal["inputs", "outputs", "view", "service"]
+
+
+@dataclass(frozen=True)
+class RecordSettings:
+    """Flight recorder (docs/recording.md): every pipeline input and output as MCAP, written off the loop."""
+
+    enabled: bool = param(False, "record every flight into directory (pacnav-onboard --record FILE records to FILE)")
+    directory: str = param("recordings", "where recordings go when enabled, as <uav>-<UTC start time>.mcap")
+    channels: tuple[RecordChannel, ...] = param(
+        ("inputs", "outputs", "view", "service"),
+        "channel groups recorded: inputs and outputs replay, view is what Foxglove draws, service the lifecycle")
+    rotate_mib: float = param(256.0, "a new file is started after this size, MiB (0 = one file)", ge=0)
+    chunk_kib: int = param(256, "MCAP chunk size, KiB: a file cut by SIGKILL or power loss loses at most one chunk",
+                           ge=1, le=65536)
+    flush_interval_s: float = param(
+        1.0, "a chunk is written and fsync'd at the latest this long after its first message, s", gt=0)
+    queue_ticks: int = param(
+        512, "control ticks waiting for the writer thread; when full, ticks are dropped and counted", ge=1)
+
+
+@dataclass(frozen=True)
+class TelemetrySettings:
+    """Live view (docs/recording.md)."""
+
+    foxglove_ws: str = param(
+        "", "HOST:PORT of Foxglove's WebSocket server with the recorder's channels, e.g. 127.0.0.1:8765 "
+        "(empty = off; a bare PORT binds loopback)")
+
+    def __post_init__(self) -> None:
+        if self.foxglove_ws:
+            port = self.foxglove_ws.rpartition(":")[2]
+            if not port.isdigit() or int(port) > 65535:
+                raise ValueError(f"foxglove_ws must be HOST:PORT or PORT, got {self.foxglove_ws!r}")
+
+
 @dataclass(frozen=True)
 class OnboardConfig:
     """One drone's configuration file."""
@@ -242,6 +279,8 @@ class OnboardConfig:
     autopilot: AutopilotSettings = section(AutopilotSettings, "MAVLink autopilot link")
     zenoh: ZenohSettings = section(ZenohSettings, "Zenoh session for sensors and telemetry")
     service: ServiceSettings = section(ServiceSettings, "service lifecycle and failsafes")
+    record: RecordSettings = section(RecordSettings, "flight recorder (MCAP)")
+    telemetry: TelemetrySettings = section(TelemetrySettings, "live view (Foxglove WebSocket)")
 
 
 def load_config(path) -> OnboardConfig:

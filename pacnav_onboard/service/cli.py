@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from pacnav_onboard.config.settings import DEFAULT_HEADER, load_config
 from pacnav_onboard.config.schema import SettingsError, render_toml
@@ -26,6 +27,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="pacnav-onboard", description="PACNav onboard service.",
                                      epilog="pacnav-onboard check-config FILE validates a file.")
     parser.add_argument("--config", required=True, help="the drone's TOML configuration")
+    parser.add_argument("--record", type=Path, metavar="FILE.mcap",
+                        help="record the flight to this file (docs/recording.md); [record] enabled records too")
     args = parser.parse_args(argv)
     try:
         config = load_config(args.config)
@@ -34,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from pacnav_onboard.service.service import run   # the asyncio shell and its drivers load only when the service runs
 
-    return run(config)
+    return run(config, args.record)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ import logging
 import math
 import signal
 import time
+from pathlib import Path
 from typing import Any
 
 from drivers.autopilot import AutopilotLink, AutopilotStatus, Mode
@@ -35,6 +36,7 @@ from pacnav_onboard.service.backends import open_autopilot, open_sensor_io
 from pacnav_onboard.service.clock import Clock, SystemClock
 from pacnav_onboard.service.inbox import Inbox, LoopHandoff
 from pacnav_onboard.service.logs import ChangeLog, RateLimitedLog, configure_logging
+from pacnav_onboard.service.recording import ServiceRecording, open_recorder, step_of
 from pacnav_onboard.core.messages import Scan, VelocityCommand
 from pacnav_onboard.core.pipeline import Pipeline, PipelineOutput, warm_up
 from pacnav_onboard.service.sd_notify import Notifier
@@ -81,8 +83,10 @@ def _inputs(status: AutopilotStatus, now_s: float, wall_s: float, scan: Scan | N
 
 class Service:
     def __init__(self, config: OnboardConfig, clock: Clock, link: AutopilotLink, sensors: SensorSource,
-                 telemetry: TelemetrySink, notifier: Notifier, pipeline: Pipeline | None = None) -> None:
+                 telemetry: TelemetrySink, notifier: Notifier, pipeline: Pipeline | None = None,
+                 recording: ServiceRecording | None = None) -> None:
         self.config, self.clock, self.link = config, clock, link
+        self.recording = recording
         self.sensors, self.telemetry, self.notifier = sensors, telemetry, notifier
         self.pipeline = pipeline if pipeline is not None else Pipeline(config)
         self.sv_state = sv.SupervisorState()
@@ -171,7 +175,7 @@ class Service:
         state = status.state
         if state is not None:
             self._yaw_rad = state.yaw_rad
-        result = None
+        result = scan_in = None
         if state is not None and state_age_s(status) <= self.config.service.state_timeout_s:
             scan_in = scan if scan is not None and wall - scan.t_s <= self.config.service.scan_timeout_s else None
             result = self.pipeline.step(state, frames, scan_in, wall)
@@ -186,6 +190,10 @@ class Service:
         previous_phase = self.sv_state.phase
         self.sv_state, out = sv.step(self.sv_state, inputs, self.config)
         self._last_inputs, self._last_output = inputs, out
+        if self.recording is not None:
+            step = None if result is None else step_of(state, frames, scan_in, result, self.pipeline)
+            if not self.recording.tick(wall, step, inputs, out, status):
+                self.counters["recorder.dropped_ticks"] += 1
 
         if out.heartbeat:
             self.link.send_heartbeat()
@@ -314,10 +322,15 @@ class Service:
 
 async def run_service(config: OnboardConfig, *, clock: Clock = SystemClock(), autopilot: AutopilotLink | None = None,
                       sensors: SensorSource | None = None, telemetry: TelemetrySink | None = None,
-                      notifier: Notifier | None = None, pipeline: Pipeline | None = None) -> int:
+                      notifier: Notifier | None = None, pipeline: Pipeline | None = None,
+                      record: Path | None = None) -> int:
     """Run the service until SIGTERM/SIGINT (exit 0) or a crash (exit 1). Backends not given are opened
-    from the config by the registries of `pacnav_onboard.service.backends`."""
+    from the config by the registries of `pacnav_onboard.service.backends`. `record` is the file to
+    record to (else `[record]` decides); the recorder closes last, after the link."""
     async with contextlib.AsyncExitStack() as stack:
+        recorder = open_recorder(config, record)
+        if recorder is not None:
+            stack.callback(recorder.close)
         described = type(autopilot).__name__
         if autopilot is None:
             autopilot = open_autopilot(config)
@@ -326,13 +339,14 @@ async def run_service(config: OnboardConfig, *, clock: Clock = SystemClock(), au
             io = stack.enter_context(open_sensor_io(config))
             sensors, telemetry = sensors or io, telemetry or io
         link = await stack.enter_async_context(autopilot)
-        service = Service(config, clock, link, sensors, telemetry, notifier or Notifier(), pipeline)
+        service = Service(config, clock, link, sensors, telemetry, notifier or Notifier(), pipeline,
+                          None if recorder is None else ServiceRecording(recorder, config))
         log.info("started: uav %s, %g Hz, autopilot %s", config.service.uav, config.planner.rate_hz, described)
         return await service.run()
 
 
-def run(config: OnboardConfig) -> int:
-    """Entry point of `pacnav-onboard --config FILE`."""
+def run(config: OnboardConfig, record: Path | None = None) -> int:
+    """Entry point of `pacnav-onboard --config FILE [--record FILE.mcap]`."""
     configure_logging()
     started = time.monotonic()
     # Before anything opens: a kernel compiled on the first control tick would stall it for seconds.
@@ -340,7 +354,7 @@ def run(config: OnboardConfig) -> int:
     log.info("pipeline warmed up: %d ticks in %.1f s (first start compiles, later ones load the cache)",
              ticks, time.monotonic() - started)
     try:
-        return asyncio.run(run_service(config))
+        return asyncio.run(run_service(config, record=record))
     except Exception as exc:  # opening or closing a backend failed: say so in one line, let systemd retry
         log.error("fatal: %s: %s", type(exc).__name__, exc, exc_info=True)
         return 1
