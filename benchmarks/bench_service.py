@@ -7,7 +7,10 @@ own: the pipeline, the Zenoh threads, telemetry. Latency of a detection frame = 
 setpoint computed from it was handed to the autopilot link − the frame's capture stamp; that setpoint is
 the first one whose pipeline step consumed the frame.
 
-    .venv/bin/python benchmarks/bench_service.py [--seconds 30]
+    .venv/bin/python benchmarks/bench_service.py [--seconds 30] [--recording]
+
+With `--recording` it runs the service alternately without and with the flight recorder (every channel,
+to a temporary MCAP file: docs/recording.md) `--repeats` times each and prints the two side by side.
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ def free_endpoint() -> str:
 
 # ---- the service side (child process) ---------------------------------------------------------------
 
-def child(endpoint: str, seconds: float, out_path: str) -> int:
+def child(endpoint: str, seconds: float, out_path: str, record_path: str = "") -> int:
     from tests.fakes.autopilot import FakeAutopilot
     from pacnav_onboard.service.clock import SystemClock
     from pacnav_onboard.core.pipeline import Pipeline, warm_up
@@ -92,7 +95,16 @@ def child(endpoint: str, seconds: float, out_path: str) -> int:
     warm_up(config)   # as `pacnav-onboard` does before its control loop
     threading.Thread(target=measure, daemon=True).start()
     pipeline = TimedPipeline(config)
-    code = asyncio_run(run_service(config, autopilot=autopilot, pipeline=pipeline))
+    from pathlib import Path
+
+    record_to = Path(record_path) if record_path else None
+    code = asyncio_run(run_service(config, autopilot=autopilot, pipeline=pipeline, record=record_to))
+    if record_to is not None:
+        from drivers.recording.reading import read_recording
+
+        recording = read_recording(record_to)
+        record["recording"] = {"bytes": record_to.stat().st_size, "messages": len(recording.messages),
+                               "dropped": int(recording.metadata["pacnav.recorder"]["dropped"])}
     with open(out_path, "w") as f:
         json.dump(record, f)
     return code
@@ -144,32 +156,22 @@ def percentile_ms(values, q) -> float:
     return 1e3 * float(np.percentile(values, q)) if len(values) else math.nan
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=30.0, help="measurement window, s")
-    parser.add_argument("--child", nargs=2, metavar=("ENDPOINT", "OUT"), help=argparse.SUPPRESS)
-    args = parser.parse_args()
-    if args.child:
-        return child(args.child[0], args.seconds, args.child[1])
+def run_child(endpoint: str, seconds: float, tmp: str, record: bool) -> dict | None:
+    out = os.path.join(tmp, "result.json")
+    record_path = os.path.join(tmp, "bench.mcap") if record else ""
+    env = dict(os.environ, MAVLINK20="1")
+    proc = subprocess.run([sys.executable, __file__, "--seconds", str(seconds), "--child", endpoint, out, record_path],
+                          env=env, stderr=subprocess.PIPE, text=True, timeout=seconds + 60)
+    if proc.returncode != 0 or not os.path.exists(out):
+        sys.stderr.write(proc.stderr)
+        return None
+    with open(out) as f:
+        return json.load(f)
 
-    endpoint = free_endpoint()
-    stop = threading.Event()
-    publisher = threading.Thread(target=publish_sensors, args=(endpoint, stop), daemon=True)
-    publisher.start()
-    with tempfile.TemporaryDirectory() as tmp:
-        out = os.path.join(tmp, "result.json")
-        env = dict(os.environ, MAVLINK20="1")
-        proc = subprocess.run([sys.executable, __file__, "--seconds", str(args.seconds), "--child", endpoint, out],
-                              env=env, stderr=subprocess.PIPE, text=True, timeout=args.seconds + 60)
-        stop.set()
-        if proc.returncode != 0 or not os.path.exists(out):
-            sys.stderr.write(proc.stderr)
-            return 1
-        with open(out) as f:
-            r = json.load(f)
 
+def rows_of(r: dict, rate_hz: float) -> list[tuple[str, str]]:
     latency, step = r["latency_s"], r["step_s"]
-    rate_hz = 20.0
+    intervals = np.diff(r["send_times"])
     rows = [
         ("detection → setpoint latency, median", f"{percentile_ms(latency, 50):.1f} ms"),
         ("detection → setpoint latency, p99", f"{percentile_ms(latency, 99):.1f} ms"),
@@ -178,17 +180,59 @@ def main() -> int:
         ("service CPU (all threads)", f"{100 * r['cpu_s'] / r['wall_s']:.1f} % of one core"),
         ("tracked neighbours, mean", f"{np.mean(r['tracks']):.1f} of {NEIGHBOURS}"),
         ("setpoints sent / expected", f"{r['sent']} / {round(r['wall_s'] * rate_hz)}"),
-        ("setpoint interval, p99 / max", f"{percentile_ms(np.diff(r['send_times']), 99):.1f} / "
-                                         f"{1e3 * np.diff(r['send_times']).max():.1f} ms"),
+        ("setpoint interval, p99 / max", f"{percentile_ms(intervals, 99):.1f} / {1e3 * intervals.max():.1f} ms"),
+        ("setpoint intervals > 1.5 periods", f"{int(np.sum(intervals > 1.5 / rate_hz))}"),
         ("detection frames measured", f"{len(latency)}"),
     ]
+    if "recording" in r:
+        rec = r["recording"]
+        rows.append(("recording: size, messages, dropped ticks",
+                     f"{rec['bytes'] / r['wall_s'] / 1024:.0f} KiB/s, {rec['messages']}, {rec['dropped']}"))
+    return rows
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=30.0, help="measurement window, s")
+    parser.add_argument("--recording", action="store_true", help="compare without and with the flight recorder")
+    parser.add_argument("--repeats", type=int, default=2, help="with --recording: runs of each (alternating)")
+    parser.add_argument("--child", nargs="+", metavar="ARG", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        return child(args.child[0], args.seconds, args.child[1], *(args.child[2:3]))
+
+    endpoint = free_endpoint()
+    stop = threading.Event()
+    publisher = threading.Thread(target=publish_sensors, args=(endpoint, stop), daemon=True)
+    publisher.start()
+    modes = [False, True] * args.repeats if args.recording else [False]
+    results = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for record in modes:
+            r = run_child(endpoint, args.seconds, tmp, record)
+            if r is None:
+                stop.set()
+                return 1
+            results.append((record, r))
+    stop.set()
+
+    rate_hz = 20.0
+    wall = results[0][1]["wall_s"]
     print(f"service benchmark: {rate_hz:g} Hz control loop, {NEIGHBOURS} neighbours in {DETECTION_HZ:g} Hz frames, "
-          f"{BEAMS}-beam scan at {SCAN_HZ:g} Hz, Zenoh peer on loopback, {r['wall_s']:.0f} s")
-    width = max(len(k) for k, _ in rows)
-    print(f"| {'metric':<{width}} | value |")
-    print(f"|{'-' * (width + 2)}|-------|")
-    for key, value in rows:
-        print(f"| {key:<{width}} | {value} |")
+          f"{BEAMS}-beam scan at {SCAN_HZ:g} Hz, Zenoh peer on loopback, {wall:.0f} s per run")
+    columns = [(("recording" if record else "no recording") + (f" #{k // 2 + 1}" if args.recording else ""),
+                rows_of(r, rate_hz)) for k, (record, r) in enumerate(results)]
+    keys = [k for k, _ in max((rows for _, rows in columns), key=len)]
+    values = [dict(rows) for _, rows in columns]
+    width = max(len(k) for k in keys)
+    print(f"| {'metric':<{width}} | " + " | ".join(name for name, _ in columns) + " |")
+    print(f"|{'-' * (width + 2)}|" + "|".join("-" * (len(name) + 2) for name, _ in columns) + "|")
+    for key in keys:
+        print(f"| {key:<{width}} | " + " | ".join(v.get(key, "–") for v in values) + " |")
+    if args.recording:
+        cpu = {record: [100 * r["cpu_s"] / r["wall_s"] for rec, r in results if rec == record] for record in (False, True)}
+        print(f"service CPU, mean of {args.repeats}: {np.mean(cpu[False]):.1f} % without, {np.mean(cpu[True]):.1f} % with "
+              f"recording ({np.mean(cpu[True]) / np.mean(cpu[False]) - 1:+.0%})")
     return 0
 
 

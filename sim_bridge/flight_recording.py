@@ -5,7 +5,8 @@ outputs and view on `/<uav>/...`, its config in the metadata `pacnav.config/<uav
 scenario's draw in the metadata `pacnav.world` (trunks, start points, goal, who is informed), the forest
 as a scene, and every drone's true pose per tick (`/world/truth`, JSON; `/world/drones`, a scene; `/tf`
 from `world` to each drone's local frame). `pacnav-sim replay` and `pacnav-sim plot` read it back
-(`replay.py`, `load_run`).
+(`replay.py`, `load_run`). The full-stack SITL records its world with the same channels
+(`sitl_view.py`), each service its own pipeline.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from pacnav_onboard.core.messages import OwnState
 from .world import Forest, World
 
 WORLD_METADATA = "pacnav.world"
+EPISODE_METADATA = "pacnav.episode"
 
 TRUTH = json_channel("/world/truth", "world", "pacnav.Truth", {
     "t_s": {"type": "number"}, "positions_world_m": {"type": "array", "items": {"type": "array"}},
@@ -64,21 +66,48 @@ def world_metadata(scenario, world: World, controller: str, seed: int) -> dict[s
         "goal_m": world.goal_m.tolist(), "start_yaw_rad": world.start_yaw_rad})}
 
 
-class SimRecording:
-    """Records one in-process episode into `path`; every submission waits for room (lossless)."""
+class WorldRecording:
+    """The world's channels: the forest once (and again on `forest()`, for viewers joining late), every
+    drone's true pose on `truth()`."""
+
+    def __init__(self, recorder: Recorder, scenario, world: World) -> None:
+        self.recorder, self.scenario, self.world = recorder, scenario, world
+        self.uavs = [uav_name(i) for i in range(len(world.start_positions_m))]
+        self.informed = world.informed.tolist()
+        self.forest(0.0)
+
+    def forest(self, t_s: float) -> bool:
+        w = self.world
+        return self.recorder.submit(lambda: [Entry(FOREST, time_ns(t_s), forest_scene(
+            t_s, w.forest.centers_m, w.forest.radii_m, w.goal_m, self.scenario.arrival_radius_m))])
+
+    def truth(self, t_s: float, positions_world_m: np.ndarray, yaws_rad: np.ndarray, local_enu_m: np.ndarray) -> bool:
+        """Every drone's true pose at `t_s` (world frame) and where its local frame lies in the world."""
+        return self.recorder.submit(functools.partial(self._truth, t_s, np.array(positions_world_m, float),
+                                                      np.array(yaws_rad, float), np.array(local_enu_m, float)))
+
+    def _truth(self, t_s: float, positions: np.ndarray, yaws: np.ndarray, local: np.ndarray) -> list[Entry]:
+        t_ns = time_ns(t_s)
+        origins = positions - local   # the odometry's origin (start point plus drift) in the world
+        return [Entry(TRUTH, t_ns, encode_json({"t_s": t_s, "positions_world_m": numbers(positions),
+                                               "yaws_rad": numbers(yaws)})),
+                Entry(DRONES, t_ns, drones_scene(t_s, self.uavs, positions, self.informed)),
+                transforms(t_s, [(WORLD_FRAME, odom_frame(u), o, 0.0) for u, o in zip(self.uavs, origins)])]
+
+
+class SimRecording(WorldRecording):
+    """Records one in-process episode into `path`: the world and every drone's pipeline. Every
+    submission waits for room (lossless): the simulator has no deadline to keep."""
 
     def __init__(self, path: str | Path, scenario, world: World, configs: Sequence[OnboardConfig], controller: str,
                  seed: int, groups: Sequence[str] = GROUPS) -> None:
-        self.uavs = [uav_name(i) for i in range(len(configs))]
-        self.informed = world.informed.tolist()
+        uavs = [uav_name(i) for i in range(len(configs))]
         metadata = {WORLD_METADATA: world_metadata(scenario, world, controller, seed)}
-        metadata.update(config_metadata(u, c) for u, c in zip(self.uavs, configs))
+        metadata.update(config_metadata(u, c) for u, c in zip(uavs, configs))
         # no fsync: a simulated flight is not cut by a power loss, and fsync would slow the episode down
         self.sink = McapSink(path, metadata, groups, fsync=False)
-        self.recorder = Recorder([self.sink], lossless=True)
-        self.drones = [PipelineChannels(u, groups) for u in self.uavs]
-        self.recorder.submit(lambda: [Entry(FOREST, 0, forest_scene(
-            0.0, world.forest.centers_m, world.forest.radii_m, world.goal_m, scenario.arrival_radius_m))])
+        super().__init__(Recorder([self.sink], lossless=True), scenario, world)
+        self.drones = [PipelineChannels(u, groups) for u in uavs]
 
     @property
     def paths(self) -> list[Path]:
@@ -88,19 +117,6 @@ class SimRecording:
         """Drone i's pipeline step (histories: the pipeline's `PathHistories` after it)."""
         self.recorder.submit(functools.partial(self.drones[i].step, t_s, own_state, frames, scan, output,
                                                (histories.track_ids, histories.positions())))
-
-    def truth(self, t_s: float, positions_world_m: np.ndarray, yaws_rad: np.ndarray, local_enu_m: np.ndarray) -> None:
-        """Every drone's true pose at `t_s` (world frame) and where its local frame lies in the world."""
-        self.recorder.submit(functools.partial(self._truth, t_s, np.array(positions_world_m, float),
-                                               np.array(yaws_rad, float), np.array(local_enu_m, float)))
-
-    def _truth(self, t_s: float, positions: np.ndarray, yaws: np.ndarray, local: np.ndarray) -> list[Entry]:
-        t_ns = time_ns(t_s)
-        origins = positions - local   # the odometry's origin (start point plus drift) in the world
-        return [Entry(TRUTH, t_ns, encode_json({"t_s": t_s, "positions_world_m": numbers(positions),
-                                               "yaws_rad": numbers(yaws)})),
-                Entry(DRONES, t_ns, drones_scene(t_s, self.uavs, positions, self.informed)),
-                transforms(t_s, [(WORLD_FRAME, odom_frame(u), o, 0.0) for u, o in zip(self.uavs, origins)])]
 
     def close(self) -> None:
         self.recorder.close()
@@ -113,15 +129,17 @@ def load_run(recording: Recording):
     from .runner import RunResult
 
     meta = json.loads(recording.metadata[WORLD_METADATA]["json"])
+    # the SITL records world time; its episode clock starts when every drone is airborne
+    start_s = float(recording.metadata.get(EPISODE_METADATA, {}).get("start_s") or 0.0)
     forest = Forest.from_trees(meta["size_m"], meta["centers_m"], meta["radii_m"])
     world = World(forest, np.array(meta["start_positions_m"], float), np.array(meta["informed"], bool),
                   np.array(meta["goal_m"], float), meta["start_yaw_rad"])
     truth = [m.json() for m in recording.on(TRUTH.topic)]
-    times = np.array([t["t_s"] for t in truth])
+    times = np.array([t["t_s"] for t in truth]) - start_s
     positions = np.array([t["positions_world_m"] for t in truth], float)[:, :, :2]
     n = positions.shape[1]
     offsets = np.full((len(times), n, 2), np.nan)
-    row_of = {t: k for k, t in enumerate(times.tolist())}
+    row_of = {t["t_s"]: k for k, t in enumerate(truth)}
     local: dict[tuple[str, int], np.ndarray] = {}
     uavs = [uav_name(i) for i in range(n)]
     for i, uav in enumerate(uavs):

@@ -5,7 +5,7 @@ the world loop and the services, supervises them and writes the outcome; `sitl_c
 world, the ports and the service configs, `sitl_services` starts and stops the service processes,
 `sitl_swarm` is the world loop itself.
 
-    pacnav-sim sitl --scenario FILE [--spawn] [--out DIR]
+    pacnav-sim sitl --scenario FILE [--spawn] [--out DIR] [--record DIR] [--foxglove [HOST:PORT]]
 
 Processes and ports (all on 127.0.0.1):
 - this process: the world loop (`sitl_swarm.SwarmWorld`, `rate_hz`), the MAVLink vehicles and one Zenoh
@@ -53,6 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers.autopilot import Flavour
+from drivers.payloads import Reject
 from pacnav_onboard.core.pipeline import warm_up
 from pacnav_onboard.config.settings import OnboardConfig
 
@@ -81,6 +82,8 @@ class _Run:
     stop_timeout_s: float
     sensor_rngs: list
     base_config: OnboardConfig | None
+    record_dir: Path | None = None
+    foxglove: str | None = None
     started_wall_s: float = dataclasses.field(default_factory=time.perf_counter)
     interrupted: str | None = None
     problems: list[str] = dataclasses.field(default_factory=list)
@@ -90,9 +93,12 @@ def run_sitl(scenario_path: str | Path, spawn: bool = False, out_dir: str | Path
              flavour: Flavour = Flavour.PX4, target_host: str = "127.0.0.1", target_port_base: int = 14540,
              bind_port_base: int = 14580, rate_hz: float = 50.0, zenoh_port: int = ZENOH_PORT,
              startup_timeout_s: float = STARTUP_TIMEOUT_S, stop_timeout_s: float = STOP_TIMEOUT_S,
-             config: OnboardConfig | None = None, seed: int | None = None) -> int:
+             config: OnboardConfig | None = None, seed: int | None = None, record_dir: str | Path | None = None,
+             foxglove: str | None = None) -> int:
     """Run the full stack (see the module docstring); returns the exit code. `config` is the onboard
-    config every service starts from (default: the built-in one); `seed` overrides the scenario's."""
+    config every service starts from (default: the built-in one); `seed` overrides the scenario's.
+    `record_dir` records the world (world.mcap) and each service (uavN.mcap); `foxglove` (HOST:PORT)
+    serves the swarm live (`sitl_view`)."""
     scenario, world, sensor_rngs = load_world(scenario_path, seed)
     n = scenario.swarm.count
     out = Path(out_dir if out_dir is not None else "out/sitl")
@@ -114,7 +120,7 @@ def run_sitl(scenario_path: str | Path, spawn: bool = False, out_dir: str | Path
         warm_up(config or OnboardConfig())
         print(f"sitl: pipeline kernels ready in {time.monotonic() - started:.1f} s", flush=True)
     run = _Run(scenario, world, ports, flavour, out, spawn, rate_hz, startup_timeout_s, stop_timeout_s,
-               sensor_rngs, config)
+               sensor_rngs, config, None if record_dir is None else Path(record_dir).resolve(), foxglove)
     return asyncio.run(_main(run))
 
 
@@ -159,10 +165,19 @@ async def _main(run: _Run) -> int:
         loop.add_signal_handler(sig, interrupt, signal.Signals(sig).name)
 
     watch = TelemetryWatch(uavs)   # its clock is set to the world's when the world starts
+    view = None
+    if run.record_dir is not None or run.foxglove:
+        from .sitl_view import SitlView
+
+        view = SitlView(scenario, world, run.record_dir, run.foxglove)
+        if run.foxglove:
+            print(f"sitl: Foxglove live view on ws://{run.foxglove} (port {view.live.port})", flush=True)
 
     def from_zenoh(telemetry) -> None:   # on a Zenoh thread
         with contextlib.suppress(RuntimeError):   # the loop closed while Zenoh was still delivering
             loop.call_soon_threadsafe(watch.on_telemetry, telemetry)
+        if view is not None and not isinstance(telemetry, Reject):
+            view.telemetry(telemetry)
 
     informed = [uavs[k] for k in np.flatnonzero(world.informed)]
     print(f"sitl {scenario.name}: {n} drones (informed: {', '.join(informed) or 'none'}), {len(world.forest)} trees, "
@@ -180,11 +195,12 @@ async def _main(run: _Run) -> int:
                                  detect_rng=run.sensor_rngs[0], lidar_rng=run.sensor_rngs[1],
                                  odometry_rng=run.sensor_rngs[2])
                 watch.t0_s = time.time()
-                ticker = asyncio.create_task(_tick(sim, server, hub, run.rate_hz, ended), name="sitl-world")
+                ticker = asyncio.create_task(_tick(sim, server, hub, run.rate_hz, ended, view), name="sitl-world")
                 try:
                     if run.spawn:
                         for uav, path in zip(uavs, config_paths):
-                            services.append(await spawn_service(uav, path, run.out / f"{uav}.log"))
+                            record = None if run.record_dir is None else run.record_dir / f"{uav}.mcap"
+                            services.append(await spawn_service(uav, path, run.out / f"{uav}.log", record))
                         (run.out / "pids.json").write_text(json.dumps(
                             {"sitl": os.getpid(), "services": {s.uav: s.pid for s in services}}, indent=2) + "\n")
                         print(f"started {n} pacnav-onboard services (configs and logs: {run.out}/uavN.toml, "
@@ -204,10 +220,13 @@ async def _main(run: _Run) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
         kill_all_now(services)
+        if view is not None:
+            start_s = None if sim is None or sim.episode.start_s is None else watch.t0_s + sim.episode.start_s
+            view.close(start_s)
     return _report(run, sim, watch, services)
 
 
-async def _tick(sim, server: EmulatorServer, hub, rate_hz: float, ended: asyncio.Event) -> None:
+async def _tick(sim, server: EmulatorServer, hub, rate_hz: float, ended: asyncio.Event, view=None) -> None:
     """The real-time world loop: absolute deadlines at `rate_hz`; after a stall it resynchronises
     instead of bursting (the world integrates the elapsed time in sub-steps)."""
     period_s = 1.0 / rate_hz
@@ -220,8 +239,11 @@ async def _tick(sim, server: EmulatorServer, hub, rate_hz: float, ended: asyncio
         now_s = time.monotonic()
         if now_s - deadline_s > 0.25:
             deadline_s = now_s
-        out = sim.step(now_s, now_s - last_s, time.time())
+        stamp_s = time.time()
+        out = sim.step(now_s, now_s - last_s, stamp_s)
         last_s = now_s
+        if view is not None:
+            view.tick(stamp_s, sim.emulators)
         for endpoint in server.endpoints:
             endpoint.send(endpoint.emulator.telemetry(now_s))
         if out.frames is not None or out.scans is not None:

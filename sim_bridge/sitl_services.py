@@ -29,15 +29,17 @@ os.execv(sys.argv[2], sys.argv[2:])
 """
 
 
-def service_command(config_path: Path) -> list[str]:
-    """The command line of one service: the installed console script next to this interpreter."""
+def service_command(config_path: Path, record: Path | None = None) -> list[str]:
+    """The command line of one service: the installed console script next to this interpreter
+    (with `--record FILE` when given)."""
+    extra = [] if record is None else ["--record", str(record)]
     script = Path(sys.executable).with_name("pacnav-onboard")
     if not script.exists():
         found = shutil.which("pacnav-onboard")
         script = Path(found) if found else None
     if script is None:
-        return [sys.executable, "-m", "pacnav_onboard.service.cli", "--config", str(config_path)]
-    return [str(script), "--config", str(config_path)]
+        return [sys.executable, "-m", "pacnav_onboard.service.cli", "--config", str(config_path), *extra]
+    return [str(script), "--config", str(config_path), *extra]
 
 
 @dataclass
@@ -63,9 +65,9 @@ class ServiceProcess:
                 "exit_after_sigterm_s": self.exit_after_sigterm_s}
 
 
-async def spawn_service(uav: str, config: Path, log_path: Path) -> ServiceProcess:
+async def spawn_service(uav: str, config: Path, log_path: Path, record: Path | None = None) -> ServiceProcess:
     env = {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1"}
-    command = service_command(config)
+    command = service_command(config, record)
     with open(log_path, "wb") as log_file:
         process = await asyncio.create_subprocess_exec(
             sys.executable, "-c", _SHIM, str(os.getpid()), *command, stdin=asyncio.subprocess.DEVNULL,

@@ -39,7 +39,8 @@ ALLOWED = {
 
 #: third-party and standard modules that do I/O, read clocks or draw global randomness
 IMPURE = {"asyncio", "socket", "logging", "time", "random", "threading", "subprocess", "signal", "os",
-          "multiprocessing", "concurrent", "zenoh", "pymavlink", "mavsdk", "matplotlib", "tqdm"}
+          "multiprocessing", "concurrent", "zenoh", "pymavlink", "mavsdk", "matplotlib", "tqdm", "mcap", "foxglove",
+          "websockets", "queue"}
 PURE_LAYERS = {"core", "supervisor", "config"}
 
 

@@ -67,8 +67,8 @@ class BlockingSink:
     def tick(self, now_s):
         pass
 
-    def close(self, stats):
-        self.closed = stats
+    def close(self, metadata):
+        self.closed = metadata["pacnav.recorder"]
 
 
 def _job(i):
@@ -326,3 +326,15 @@ def test_a_foxglove_websocket_client_subscribes_and_decodes_messages():
     assert value.frame_id == "uav7/odom"
     assert (value.pose.position.x, value.pose.position.y, value.pose.position.z) == (1.0, 2.0, 3.0)
     assert math.isclose(2 * math.atan2(value.pose.orientation.z, value.pose.orientation.w), 0.5)
+
+
+def test_the_foxglove_layout_shows_topics_the_recorder_writes(sim_recording):
+    _, recording = sim_recording
+    layout = json.loads((ROOT / "config/foxglove/pacnav.json").read_text())
+    panels = layout["configById"]
+    written = set(recording.topics()) | {"/uav1/service/supervisor", "/uav1/log"}   # + the service's own
+    shown = {t for p in panels.values() for t in p.get("topics", {})}
+    shown |= {p["topicPath"] for p in panels.values() if "topicPath" in p}
+    shown |= {path["value"].split(".")[0] for p in panels.values() for path in p.get("paths", [])}
+    assert shown - {f"/uav{i}/scene" for i in range(5, 7)} <= written      # small.toml flies 4 drones
+    assert {p.get("followTf") for p in panels.values()} - {None} == {"world", "uav1/base_link"}

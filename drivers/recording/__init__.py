@@ -1,4 +1,4 @@
-"""The flight recorder (docs/design.md §9): every pipeline input and output as MCAP channels, each with a
+"""The flight recorder (docs/recording.md): every pipeline input and output as MCAP channels, each with a
 schema, written off the control loop; the same channels served live with Foxglove's WebSocket server.
 
 `channels` encodes the pipeline's values (JSON, exact: replay rebuilds the inputs bit for bit), `view`

@@ -97,35 +97,41 @@ class DroneView:
         return entries
 
     def scene_update(self, now_s: float, position_enu_m, d, histories) -> bytes:
-        tracks, z = d.tracks, float(position_enu_m[2])
-        spheres = [SpherePrimitive(pose=Pose(position=vector(tracks.position_enu_m[row])),
-                                   size=Vector3(x=0.5, y=0.5, z=0.5),
-                                   color=TARGET_COLOUR if track_id == d.target_id else TRACK_COLOUR)
-                   for row, track_id in enumerate(tracks.track_ids)]
-        texts = [TextPrimitive(pose=Pose(position=vector(tracks.position_enu_m[row] + [0.0, 0.0, 0.5])),
-                               billboard=True, font_size=14.0, scale_invariant=True, color=TRACK_COLOUR,
-                               text=str(track_id)) for row, track_id in enumerate(tracks.track_ids)]
-        lines = []
-        if histories is not None:
-            for samples in histories[1]:
-                points = [Point3(x=x, y=y, z=z) for x, y in samples.tolist() if not math.isnan(x)]
-                if len(points) > 1:
-                    lines.append(LinePrimitive(type=LinePrimitiveLineType.LineStrip, thickness=0.05, points=points,
-                                               color=HISTORY_COLOUR))
-        if d.target_enu_m is not None:
-            target = d.target_enu_m
-            lines.append(LinePrimitive(
-                type=LinePrimitiveLineType.LineStrip, thickness=0.08, color=TARGET_COLOUR,
-                points=[Point3(x=float(position_enu_m[0]), y=float(position_enu_m[1]), z=z),
-                        Point3(x=float(target[0]), y=float(target[1]), z=z)]))
-        entity = SceneEntity(timestamp=stamp(now_s), frame_id=odom_frame(self.uav), id=f"{self.uav}/view",
-                             spheres=spheres, texts=texts, lines=lines)
-        return SceneUpdate(entities=[entity]).encode()
+        return drone_scene(now_s, self.uav, position_enu_m, d.tracks.track_ids, d.tracks.position_enu_m,
+                           d.target_id, d.target_enu_m, None if histories is None else histories[1])
 
     def log_entry(self, t_s: float, level: str, message: str) -> Entry:
         levels = {"info": LogLevel.Info, "warning": LogLevel.Warning, "error": LogLevel.Error}
         return Entry(self.log, time_ns(t_s), Log(timestamp=stamp(t_s), level=levels.get(level, LogLevel.Info),
                                                  message=message, name=f"pacnav.{self.uav}").encode())
+
+
+def drone_scene(t_s: float, uav: str, position_enu_m, track_ids: Sequence[int], track_positions_enu_m,
+                target_id: int | None, target_enu_m, histories_enu_m: np.ndarray | None = None) -> bytes:
+    """Drone `uav`'s view in its local frame: its tracks (the target in red, each labelled with its id),
+    their path histories and a line from the drone to its target."""
+    z = float(position_enu_m[2])
+    positions = np.asarray(track_positions_enu_m, float).reshape(-1, 3)
+    spheres = [SpherePrimitive(pose=Pose(position=vector(p)), size=Vector3(x=0.5, y=0.5, z=0.5),
+                               color=TARGET_COLOUR if track_id == target_id else TRACK_COLOUR)
+               for track_id, p in zip(track_ids, positions)]
+    texts = [TextPrimitive(pose=Pose(position=vector(p + [0.0, 0.0, 0.5])), billboard=True, font_size=14.0,
+                           scale_invariant=True, color=TRACK_COLOUR, text=str(track_id))
+             for track_id, p in zip(track_ids, positions)]
+    lines = []
+    for samples in () if histories_enu_m is None else histories_enu_m:
+        points = [Point3(x=x, y=y, z=z) for x, y in samples.tolist() if not math.isnan(x)]
+        if len(points) > 1:
+            lines.append(LinePrimitive(type=LinePrimitiveLineType.LineStrip, thickness=0.05, points=points,
+                                       color=HISTORY_COLOUR))
+    if target_enu_m is not None:
+        lines.append(LinePrimitive(
+            type=LinePrimitiveLineType.LineStrip, thickness=0.08, color=TARGET_COLOUR,
+            points=[Point3(x=float(position_enu_m[0]), y=float(position_enu_m[1]), z=z),
+                    Point3(x=float(target_enu_m[0]), y=float(target_enu_m[1]), z=z)]))
+    entity = SceneEntity(timestamp=stamp(t_s), frame_id=odom_frame(uav), id=f"{uav}/view", spheres=spheres,
+                         texts=texts, lines=lines)
+    return SceneUpdate(entities=[entity]).encode()
 
 
 def laser_scan(scan: Scan, frame_id: str) -> bytes:

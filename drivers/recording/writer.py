@@ -32,10 +32,13 @@ Job = Callable[[], Iterable[Entry]]
 _STOP = object()
 
 
+Metadata = Mapping[str, Mapping[str, str]]
+
+
 class Sink(Protocol):
     def write(self, entries: Sequence[Entry]) -> None: ...
     def tick(self, now_s: float) -> None: ...
-    def close(self, stats: Mapping[str, str]) -> None: ...
+    def close(self, metadata: Metadata) -> None: ...
 
 
 class Recorder:
@@ -72,11 +75,13 @@ class Recorder:
         return {"submitted": str(self.submitted), "dropped": str(self.dropped), "entries": str(self.entries),
                 "errors": str(self.errors), "last_error": self.last_error}
 
-    def close(self) -> None:
-        """Write what is queued, close every sink (finishing the files) and stop the thread."""
+    def close(self, metadata: Metadata | None = None) -> None:
+        """Write what is queued, close every sink (finishing the files, with `metadata` and the
+        recorder's counts as `pacnav.recorder` at their end) and stop the thread."""
         if self._closed:
             return
         self._closed = True
+        self._final = dict(metadata or {})
         self._queue.put(_STOP)
         self._thread.join()
 
@@ -114,7 +119,7 @@ class Recorder:
                     self.last_error = f"{type(exc).__name__}: {exc}"
         for sink in self.sinks:
             try:
-                sink.close(self.stats())
+                sink.close({**self._final, "pacnav.recorder": self.stats()})
             except Exception as exc:
                 log.error("recorder: closing %s: %s", type(sink).__name__, exc)
 
@@ -208,15 +213,15 @@ class McapSink:
             self._writer.flush()   # ends the chunk in progress: at most this much is lost to a cut
             self._pending_since = None
 
-    def _finish(self, stats: Mapping[str, str]) -> None:
-        if stats:
-            self._writer.add_metadata("pacnav.recorder", dict(stats))
+    def _finish(self, metadata: Metadata) -> None:
+        for name, data in metadata.items():
+            self._writer.add_metadata(name, dict(data))
         self._writer.finish()
         self._file.close()
         self._pending_since = None
 
-    def close(self, stats: Mapping[str, str]) -> None:
-        self._finish(stats)
+    def close(self, metadata: Metadata) -> None:
+        self._finish(metadata)
 
 
 def parse_endpoint(value: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
@@ -258,5 +263,5 @@ class FoxgloveSink:
     def tick(self, now_s: float) -> None:
         pass
 
-    def close(self, stats: Mapping[str, str]) -> None:
+    def close(self, metadata: Metadata) -> None:
         self.server.stop()
