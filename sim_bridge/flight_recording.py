@@ -148,9 +148,14 @@ def load_run(recording: Recording):
             local[(uav, d["step"])] = np.array(d["own_state"]["position_enu_m"][:2], float)
         for m in recording.on(f"/{uav}/pipeline/diagnostics"):
             d = m.json()
-            k = row_of.get(d["now_s"])
-            if k is not None and d["target_enu_m"] is not None and (uav, d["step"]) in local:
-                offsets[k, i] = np.array(d["target_enu_m"][:2], float) - local[(uav, d["step"])]
+            k, own = row_of.get(d["now_s"]), local.get((uav, d["step"]))
+            if k is None or own is None or d["target_id"] is None:
+                continue
+            # as recorder.PipelineRecorder: the followed track's estimate, else the navigator's target
+            track = next((t for t in d["tracks"] if t["id"] == d["target_id"]), None)
+            target = d["target_enu_m"] if track is None else track["position_enu_m"]
+            if target is not None:
+                offsets[k, i] = np.array(target[:2], float) - own
     switches = np.array([sum(m.json()["target_switched"] for m in recording.on(f"/{u}/pipeline/diagnostics"))
                          for u in uavs], dtype=np.int64)
     outcome = analyse_run(times, positions, forest, world.goal_m, meta["arrival_radius_m"], meta["body_radius_m"],

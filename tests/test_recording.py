@@ -27,6 +27,9 @@ from sim_bridge.runner import run_episode
 from sim_bridge.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
+# a fresh tree compiles the pipeline's kernels in the first simulated episode: on a loaded 2-core
+# machine that alone can take minutes
+pytestmark = pytest.mark.timeout(900)
 SPEC = ch.json_channel("/test/counter", "inputs", "test.Counter", {"i": {"type": "integer"}})
 
 
@@ -228,7 +231,7 @@ def test_plot_and_mcap_info_read_a_recorded_run(sim_recording, tmp_path, capsys)
     loaded = load_run(recording)
     assert np.array_equal(loaded.positions_world_m, result.positions_world_m)
     assert loaded.outcome.success == result.outcome.success
-    assert np.array_equal(np.isfinite(loaded.target_offsets_m), np.isfinite(result.target_offsets_m))
+    np.testing.assert_array_equal(loaded.target_offsets_m, result.target_offsets_m)   # who followed whom
     assert main(["plot", str(recording.path), "--out", str(tmp_path / "p.png")]) == 0
     assert (tmp_path / "p.png").stat().st_size > 10_000
     assert main(["mcap-info", str(recording.path)]) == 0
@@ -338,3 +341,20 @@ def test_the_foxglove_layout_shows_topics_the_recorder_writes(sim_recording):
     shown |= {path["value"].split(".")[0] for p in panels.values() for path in p.get("paths", [])}
     assert shown - {f"/uav{i}/scene" for i in range(5, 7)} <= written      # small.toml flies 4 drones
     assert {p.get("followTf") for p in panels.values()} - {None} == {"world", "uav1/base_link"}
+
+
+def test_the_live_view_setting_is_checked_and_opens_a_server_beside_the_file(tmp_path):
+    from pacnav_onboard.config.schema import SettingsError, from_mapping
+    from pacnav_onboard.service.recording import open_recorder
+
+    with pytest.raises(SettingsError, match="foxglove_ws must be HOST:PORT or PORT"):
+        from_mapping(OnboardConfig, {"telemetry": {"foxglove_ws": "localhost:web"}})
+    assert from_mapping(OnboardConfig, {"telemetry": {"foxglove_ws": "8765"}}).telemetry.foxglove_ws == "8765"
+    assert open_recorder(OnboardConfig(), None) is None                     # both off by default
+    config = from_mapping(OnboardConfig, {"telemetry": {"foxglove_ws": "127.0.0.1:0"},
+                                          "record": {"channels": ["inputs"]}})
+    recorder = open_recorder(config, tmp_path / "f.mcap")
+    mcap, live = recorder.sinks
+    assert live.port > 0 and mcap.groups == {"inputs"}
+    recorder.close()
+    assert read_recording(tmp_path / "f.mcap").complete
