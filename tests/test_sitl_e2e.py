@@ -1,7 +1,8 @@
 """End to end: the whole stack as a user runs it. `pacnav-sim sitl --spawn` starts the world with its
 MAVLink vehicles and one unmodified `pacnav-onboard` process per drone; 4 drones on the small forest
 (config/scenarios/small.toml) take off, cross it to the goal without a collision, and every process exits
-cleanly, in under 3 minutes."""
+cleanly, in under 3 minutes. The flight is recorded (`--record`): the world and every service's
+pipeline, which replays bit-identically."""
 
 import json
 import os
@@ -54,7 +55,8 @@ def test_four_onboard_services_fly_the_small_forest_to_the_goal_and_all_exit(tmp
     out = tmp_path / "sitl"
     scenario = _small_with_more_time(tmp_path)
     started = time.monotonic()
-    process = subprocess.Popen([*_pacnav_sim(), "sitl", "--scenario", str(scenario), "--spawn", "--out", str(out)],
+    process = subprocess.Popen([*_pacnav_sim(), "sitl", "--scenario", str(scenario), "--spawn", "--out", str(out),
+                                "--record", str(out / "rec")],
                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         stdout, _ = process.communicate(timeout=WALL_LIMIT_S + 30)
@@ -95,6 +97,24 @@ def test_four_onboard_services_fly_the_small_forest_to_the_goal_and_all_exit(tmp
     assert metrics["success_rate"] == 1.0
     assert (out / "run.png").stat().st_size > 10_000
     assert wall_s < WALL_LIMIT_S, f"the full stack took {wall_s:.0f} s"
+    _check_recordings(out / "rec")
+
+
+def _check_recordings(directory: Path) -> None:
+    from drivers.recording.reading import channel_stats, read_recording
+    from sim_bridge.flight_recording import load_run
+    from sim_bridge.replay import replay
+
+    world = read_recording(directory / "world.mcap")
+    assert world.complete and load_run(world).outcome.success
+    for uav in ("uav1", "uav2", "uav3", "uav4"):
+        recording = read_recording(directory / f"{uav}.mcap")
+        assert recording.complete and recording.uavs() == [uav]
+        assert recording.metadata["pacnav.recorder"]["dropped"] == "0"
+        rates = {s.topic: s.rate_hz for s in channel_stats(recording)}
+        assert 16.0 < rates[f"/{uav}/pipeline/input"] <= 20.5 and 16.0 < rates[f"/{uav}/service/supervisor"] <= 20.5
+        [result] = replay(recording, [uav])
+        assert result.steps > 400 and result.identical == result.steps
 
 
 def test_no_service_outlives_a_killed_simulator(tmp_path):

@@ -1,6 +1,7 @@
 """Channels of one drone's pipeline, JSON-encoded so that a recording replays bit for bit.
 
-Floats are written with Python's shortest round-trip representation, so a decoded value is the value
+Floats are written in their shortest round-trip form (orjson, which is several times faster than the
+standard library's encoder on the control loop's CPU budget), so a decoded value is the value
 that was encoded; JSON has no inf or NaN, so a non-finite number is written as the string "inf", "-inf"
 or "nan" (scans mark beams without a return that way). Every channel has a JSON schema, and belongs to a
 group (`inputs`, `outputs`, `view`, `service`, `world`) that the `[record] channels` setting selects.
@@ -20,6 +21,7 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
+import orjson
 
 from pacnav_onboard.config.schema import from_mapping, to_mapping
 from pacnav_onboard.config.settings import OnboardConfig
@@ -71,7 +73,8 @@ def json_channel(topic: str, group: str, name: str, properties: dict[str, Any]) 
 
 
 def encode_json(value: Any) -> bytes:
-    return json.dumps(value, separators=(",", ":"), allow_nan=False).encode()
+    """JSON with every float in its shortest round-trip form (orjson; numpy arrays as nested lists)."""
+    return orjson.dumps(value, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 # ---- exact numbers ----------------------------------------------------------------------------------
@@ -92,12 +95,17 @@ def number(x: float) -> float | str:
     return x if math.isfinite(x) else repr(x)
 
 
-def numbers(array: np.ndarray) -> list:
-    """An array as nested lists of exact floats (non-finite as strings)."""
-    array = np.asarray(array, dtype=float)
-    if np.isfinite(array).all():
-        return array.tolist()
-    return np.vectorize(number, otypes=[object])(array).tolist() if array.size else array.tolist()
+def numbers(array: np.ndarray) -> np.ndarray | list:
+    """An array for `encode_json`: itself when finite (orjson writes it), else nested lists of exact
+    floats with the non-finite ones as strings."""
+    array = np.ascontiguousarray(array, dtype=float)
+    finite = np.isfinite(array)
+    if finite.all():
+        return array
+    flat = array.ravel().tolist()
+    for i in np.flatnonzero(~finite.ravel()).tolist():
+        flat[i] = repr(flat[i])
+    return flat if array.ndim == 1 else np.array(flat, dtype=object).reshape(array.shape).tolist()
 
 
 def to_array(values: Any, shape: tuple[int, ...] | None = None) -> np.ndarray:

@@ -6,7 +6,6 @@ there, and every message of the complete chunks before the cut is returned, with
 
 from __future__ import annotations
 
-import json
 import struct
 import zlib
 from collections import defaultdict
@@ -14,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
+import orjson
 from mcap.exceptions import McapError
 from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -29,7 +29,7 @@ class RecordedMessage:
     data: bytes
 
     def json(self):
-        return json.loads(self.data)
+        return orjson.loads(self.data)
 
 
 @dataclass(eq=False)
