@@ -130,7 +130,7 @@ class _DurableFile:
 
     def __init__(self, path: Path, fsync: bool) -> None:
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-        self._fsync = fsync
+        self._fsync = self.sync_each_write = fsync
         self._position = 0
 
     def write(self, data: bytes) -> int:
@@ -139,7 +139,7 @@ class _DurableFile:
             written = os.write(self._fd, view)
             view = view[written:]
         self._position += len(data)
-        if self._fsync and data:
+        if self.sync_each_write and data:
             os.fsync(self._fd)
         return len(data)
 
@@ -150,6 +150,9 @@ class _DurableFile:
         pass
 
     def close(self) -> None:
+        """Sync once and close: the summary's dozen small writes need no sync of their own."""
+        if self._fsync:
+            os.fsync(self._fd)
         os.close(self._fd)
 
 
@@ -216,6 +219,7 @@ class McapSink:
     def _finish(self, metadata: Metadata) -> None:
         for name, data in metadata.items():
             self._writer.add_metadata(name, dict(data))
+        self._file.sync_each_write = False
         self._writer.finish()
         self._file.close()
         self._pending_since = None
