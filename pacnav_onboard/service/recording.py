@@ -24,7 +24,6 @@ from drivers.recording.channels import (
 from drivers.recording.writer import FoxgloveSink, McapSink, Recorder
 
 from pacnav_onboard.config.settings import OnboardConfig
-from pacnav_onboard.core.pipeline import PipelineOutput
 from pacnav_onboard.supervisor import supervisor as sv
 
 log = logging.getLogger("pacnav.service")
@@ -117,9 +116,3 @@ class ServiceRecording:
 
 def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
-
-
-def step_of(state, frames, scan, result: PipelineOutput, pipeline) -> tuple:
-    """What the recorder needs of one pipeline step (the path-history samples are a read-only view of
-    an array the histories replace, never write, so the view stays as it was)."""
-    return state, frames, scan, result, (pipeline.histories.track_ids, pipeline.histories.positions())

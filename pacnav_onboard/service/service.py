@@ -25,7 +25,7 @@ import math
 import signal
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from drivers.autopilot import AutopilotLink, AutopilotStatus, Mode
 from drivers.payloads import Reject, Telemetry, TrackSummary
@@ -36,11 +36,13 @@ from pacnav_onboard.service.backends import open_autopilot, open_sensor_io
 from pacnav_onboard.service.clock import Clock, SystemClock
 from pacnav_onboard.service.inbox import Inbox, LoopHandoff
 from pacnav_onboard.service.logs import ChangeLog, RateLimitedLog, configure_logging
-from pacnav_onboard.service.recording import ServiceRecording, open_recorder, step_of
 from pacnav_onboard.core.messages import Scan, VelocityCommand
 from pacnav_onboard.core.pipeline import Pipeline, PipelineOutput, warm_up
 from pacnav_onboard.service.sd_notify import Notifier
 from pacnav_onboard.config.settings import OnboardConfig
+
+if TYPE_CHECKING:
+    from pacnav_onboard.service.recording import ServiceRecording
 
 log = logging.getLogger("pacnav.service")
 
@@ -191,7 +193,9 @@ class Service:
         self.sv_state, out = sv.step(self.sv_state, inputs, self.config)
         self._last_inputs, self._last_output = inputs, out
         if self.recording is not None:
-            step = None if result is None else step_of(state, frames, scan_in, result, self.pipeline)
+            # the path-history samples are a read-only view of an array the histories replace, never write
+            step = None if result is None else (state, frames, scan_in, result, (
+                self.pipeline.histories.track_ids, self.pipeline.histories.positions()))
             if not self.recording.tick(wall, step, inputs, out, status):
                 self.counters["recorder.dropped_ticks"] += 1
 
@@ -328,9 +332,13 @@ async def run_service(config: OnboardConfig, *, clock: Clock = SystemClock(), au
     from the config by the registries of `pacnav_onboard.service.backends`. `record` is the file to
     record to (else `[record]` decides); the recorder closes last, after the link."""
     async with contextlib.AsyncExitStack() as stack:
-        recorder = open_recorder(config, record)
-        if recorder is not None:
+        recording = None
+        if record is not None or config.record.enabled or config.telemetry.foxglove_ws:
+            from pacnav_onboard.service.recording import ServiceRecording, open_recorder   # mcap only when asked
+
+            recorder = open_recorder(config, record)
             stack.callback(recorder.close)
+            recording = ServiceRecording(recorder, config)
         described = type(autopilot).__name__
         if autopilot is None:
             autopilot = open_autopilot(config)
@@ -339,8 +347,7 @@ async def run_service(config: OnboardConfig, *, clock: Clock = SystemClock(), au
             io = stack.enter_context(open_sensor_io(config))
             sensors, telemetry = sensors or io, telemetry or io
         link = await stack.enter_async_context(autopilot)
-        service = Service(config, clock, link, sensors, telemetry, notifier or Notifier(), pipeline,
-                          None if recorder is None else ServiceRecording(recorder, config))
+        service = Service(config, clock, link, sensors, telemetry, notifier or Notifier(), pipeline, recording)
         log.info("started: uav %s, %g Hz, autopilot %s", config.service.uav, config.planner.rate_hz, described)
         return await service.run()
 
