@@ -8,6 +8,7 @@ service warms up.
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 from pacnav_onboard.command_line import Parser, Version
 from pacnav_onboard.config.settings import DEFAULT_HEADER, OnboardConfig, load_config
@@ -78,6 +79,8 @@ def main(argv: list[str] | None = None) -> int:
                                 "sensors and telemetry on Zenoh.", epilog=EXAMPLES)
     parser.add_argument("--config", required=True, metavar="FILE", help="the drone's TOML configuration")
     parser.add_argument("--version", action=Version)
+    parser.add_argument("--record", type=Path, metavar="FILE.mcap",
+                        help="record the flight to this file (docs/recording.md); [record] enabled records too")
     args = parser.parse_args(argv)
     config = _loaded(args.config)
     if config is None:
@@ -91,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     except TlsConfigError as exc:
         print(f"pacnav-onboard: {exc}", file=sys.stderr)
         return 2
-    end_process(run(config))
+    end_process(run(config, args.record))
 
 
 if __name__ == "__main__":
