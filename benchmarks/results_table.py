@@ -22,7 +22,7 @@ from pathlib import Path
 
 from pacnav_onboard.core.planning.navigators import NAVIGATORS
 from sim_bridge.metrics import FAILURE_CLASSES, METRICS_KEYS
-from sim_bridge.runner import run_batch
+from sim_bridge.executor import run_batch
 from sim_bridge.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,20 +1,22 @@
 """`pacnav-sim`: the simulator's command line (docs/design.md §7).
 
     pacnav-sim run   --scenario FILE [--controller NAME] [--seed S] [--out DIR]
-    pacnav-sim batch --scenario FILE --runs R [--controller NAME] [--seed S] --json FILE [--workers W]
+    pacnav-sim batch --scenario FILE --runs R [--controller NAME] [--seed S] --json FILE [--workers W | --scheduler URL]
+    pacnav-sim sweep --scenario FILE --set KEY=V1,V2 [--set ...] --runs R [--out DIR] [--workers W | --scheduler URL]
     pacnav-sim sitl  --scenario FILE [--spawn] [--out DIR]
     pacnav-sim tune  --scenario FILE... --trials N --storage sqlite:///FILE.db [--controller NAME] [--out FILE]
 
-`run` and `batch` fly the in-process simulator; `sitl` runs the full stack (MAVLink bridge plus, with
+`run`, `batch` and `sweep` fly the in-process simulator (batches and sweeps through `sim_bridge.executor`:
+local processes or a Dask cluster, streamed to a results file a rerun resumes, Ctrl-C keeps the finished
+runs and exits 130); `sitl` runs the full stack (MAVLink bridge plus, with
 --spawn, one onboard service per drone); `tune` searches the onboard config (`sim_bridge.tune`). `--config` gives the onboard config every drone starts from.
-Exit status: 0 done, 2 bad arguments or an invalid scenario/config file.
+Exit status: 0 done, 2 bad arguments or an invalid scenario/config file, 130 interrupted (Ctrl-C, SIGTERM).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -22,9 +24,24 @@ from pathlib import Path
 from pacnav_onboard.config.settings import OnboardConfig, load_config
 from pacnav_onboard.config.schema import SettingsError
 
+from . import executor
+from .executor import ResultsFile
 from .metrics import summarize
-from .runner import run_batch, run_episode
+from .runner import run_episode
 from .scenario import CONTROLLERS, Scenario, load_scenario
+
+
+SCHEDULER_HELP = ("Dask scheduler to fly the episodes on, e.g. tcp://10.0.0.5:8786 (default: "
+                  "$DASK_SCHEDULER_ADDRESS if set, else local processes; see docs/scaling.md)")
+
+
+def executor_flags(sub: argparse.ArgumentParser, results_default: str) -> None:
+    """Where the episodes fly and the results file that streams them (`sim_bridge.executor`)."""
+    sub.add_argument("--workers", type=int, default=1, help="worker processes (default 1; 0 = all cores)")
+    sub.add_argument("--scheduler", help=SCHEDULER_HELP)
+    sub.add_argument("--results", type=Path,
+                     help=f"episodes file (JSON lines) a rerun resumes from (default: {results_default})")
+    sub.add_argument("--fresh", action="store_true", help="start the episodes file anew instead of resuming")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -45,8 +62,18 @@ def _parser() -> argparse.ArgumentParser:
     common(batch)
     batch.add_argument("--runs", type=int, required=True, help="number of runs")
     batch.add_argument("--json", type=Path, required=True, help="metrics JSON file to write")
-    batch.add_argument("--workers", type=int, default=1, help="worker processes (default 1; 0 = all cores)")
     batch.add_argument("--quiet", action="store_true", help="no progress bar")
+    executor_flags(batch, "the --json path with .episodes.jsonl")
+
+    sweep = commands.add_parser("sweep", help="every combination of --set values, R runs each: table and curves")
+    common(sweep)
+    sweep.add_argument("--set", dest="axes", action="append", required=True, metavar="KEY=V1,V2,...",
+                       help="a scenario key and its values, e.g. swarm.count=5,10,20 (repeat for more keys)")
+    sweep.add_argument("--runs", type=int, required=True, help="runs per combination (seeds S, S+1, ...)")
+    sweep.add_argument("--out", type=Path, default=Path("out/sweep"),
+                       help="directory for sweep.json, sweep.md, sweep.png (default out/sweep)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    executor_flags(sweep, "episodes.jsonl in --out")
 
     sitl = commands.add_parser("sitl", help="full stack: MAVLink bridge (+ --spawn: one service per drone)")
     sitl.add_argument("--scenario", required=True, type=Path, help="scenario TOML file")
@@ -70,6 +97,7 @@ def _parser() -> argparse.ArgumentParser:
     tune.add_argument("--validation-runs", type=int, default=20, help="validation runs per scenario (default 20)")
     tune.add_argument("--sampler-seed", type=int, default=0, help="seed of the TPE sampler (default 0)")
     tune.add_argument("--workers", type=int, default=1, help="worker processes (default 1; 0 = all cores)")
+    tune.add_argument("--scheduler", help=SCHEDULER_HELP)
     tune.add_argument("--out", type=Path, default=Path("out/best.toml"), help="best config (default out/best.toml)")
     return parser
 
@@ -128,14 +156,48 @@ def cmd_batch(args) -> int:
         print("pacnav-sim batch: --runs must be >= 1", file=sys.stderr)
         return 2
     scenario, config = _load(args)
-    workers = args.workers if args.workers > 0 else (os.cpu_count() or 1)
     seed = scenario.seed if args.seed is None else args.seed
-    metrics = run_batch(scenario, args.runs, seed, args.controller, config, workers, not args.quiet)
+    results = ResultsFile(args.results or args.json.with_suffix(".episodes.jsonl"), args.fresh)
+    episodes = executor.batch(scenario, args.runs, seed, args.controller, config)
+    outcome = executor.execute(episodes, executor.backend(args.workers, args.scheduler), results,
+                               not args.quiet, f"{scenario.name}/{episodes[0].controller}")
+    metrics = executor.report(outcome, seed)
     _write_json(args.json, metrics)
+    if outcome.interrupted:
+        return _interrupted(outcome, f"wrote {args.json} (partial)", results)
     print(_headline(metrics))
     print(_failure_line(metrics))
-    print(f"wrote {args.json}")
+    print(f"wrote {args.json} ({results.path}: one line per episode)")
     return 0
+
+
+def cmd_sweep(args) -> int:
+    from . import sweep   # matplotlib only when a sweep is drawn
+
+    if args.runs < 1:
+        print("pacnav-sim sweep: --runs must be >= 1", file=sys.stderr)
+        return 2
+    scenario, config = _load(args)
+    axes = [sweep.parse_axis(text) for text in args.axes]
+    seed = scenario.seed if args.seed is None else args.seed
+    grid, episodes = sweep.sweep_episodes(scenario, axes, args.runs, seed, args.controller, config)
+    results = ResultsFile(args.results or args.out / "episodes.jsonl", args.fresh)
+    outcome = executor.execute(episodes, executor.backend(args.workers, args.scheduler), results,
+                               not args.quiet, f"sweep {scenario.name}")
+    title = (f"{scenario.name} / {episodes[0].controller}: {args.runs} runs per cell, seeds "
+             f"{seed}-{seed + args.runs - 1}")
+    written = sweep.write(sweep.cell_metrics(outcome, grid, seed), axes, args.out, title, outcome.interrupted)
+    if outcome.interrupted:
+        return _interrupted(outcome, f"wrote {', '.join(map(str, written))} (partial)", results)
+    print((args.out / "sweep.md").read_text(), end="")
+    print(f"wrote {', '.join(map(str, written))} ({results.path}: one line per episode)")
+    return 0
+
+
+def _interrupted(outcome: executor.Outcome, wrote: str, results: ResultsFile) -> int:
+    print(f"interrupted: {outcome.finished_of()}; {wrote}; the same command resumes from {results.path}",
+          file=sys.stderr)
+    return 130
 
 
 def cmd_sitl(args) -> int:
@@ -156,11 +218,18 @@ def cmd_tune(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    command = {"run": cmd_run, "batch": cmd_batch, "sweep": cmd_sweep, "sitl": cmd_sitl, "tune": cmd_tune}
     try:
-        return {"run": cmd_run, "batch": cmd_batch, "sitl": cmd_sitl, "tune": cmd_tune}[args.command](args)
+        if args.command not in ("batch", "sweep", "tune"):
+            return command[args.command](args)
+        with executor.interrupt_on_sigterm():
+            return command[args.command](args)
     except SettingsError as exc:
         print(exc, file=sys.stderr)
         return 2
+    except KeyboardInterrupt:   # before or after the episodes, which `executor.execute` interrupts itself
+        print(f"pacnav-sim {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -19,20 +19,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import multiprocessing
 import time
 from dataclasses import dataclass
-from functools import partial
 from typing import Callable
 
 import numpy as np
-from tqdm import tqdm
 
 from pacnav_onboard.core.messages import DetectionFrame, OwnState, Scan
 from pacnav_onboard.core.pipeline import Diagnostics, Pipeline
 from pacnav_onboard.config.settings import OnboardConfig
 
-from .metrics import RunOutcome, RunSummary, analyse_run, first_arrival, followed_drones, summarize
+from .metrics import RunOutcome, RunSummary, analyse_run, first_arrival, followed_drones
 from .recorder import PipelineRecorder
 from .scenario import Scenario
 from .vehicles import FleetState
@@ -182,29 +179,5 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
 
 def run_summary(seed: int, scenario: Scenario, controller: str | None = None,
                 config: OnboardConfig | None = None) -> RunSummary:
-    """One episode reduced to its summary (what a batch worker sends back)."""
+    """One episode reduced to its summary (what a batch worker sends back, `executor.fly`)."""
     return run_episode(scenario, seed, controller, config).summary()
-
-
-def run_batch(scenario: Scenario, runs: int, seed: int, controller: str | None = None,
-              config: OnboardConfig | None = None, workers: int = 1, progress: bool = True) -> dict:
-    """Monte Carlo: seeds seed … seed+runs−1 in `workers` processes (1 = in this process), with a
-    progress bar; returns the metrics JSON mapping (`metrics.summarize`), runs in seed order."""
-    config = config or OnboardConfig()
-    controller = controller_name(scenario, controller, config)
-    work = partial(run_summary, scenario=scenario, controller=controller, config=config)
-    seeds = range(seed, seed + runs)
-    started = time.perf_counter()
-    with tqdm(total=runs, desc=f"{scenario.name}/{controller}", unit="run", disable=not progress) as bar:
-        summaries = []
-        if workers <= 1:
-            for s in seeds:
-                summaries.append(work(s))
-                bar.update()
-        else:
-            # spawn, not fork: workers start clean of the parent's threads (tqdm's monitor, BLAS pools).
-            with multiprocessing.get_context("spawn").Pool(min(workers, runs)) as pool:
-                for summary in pool.imap(work, seeds):
-                    summaries.append(summary)
-                    bar.update()
-    return summarize(summaries, scenario.name, controller, seed, time.perf_counter() - started)

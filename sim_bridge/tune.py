@@ -20,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import json
-import os
+import sys
 import time
 import typing
 from dataclasses import dataclass
@@ -37,7 +37,8 @@ from pacnav_onboard.config.settings import OnboardConfig, load_config
 from pacnav_onboard.core.planning.navigators import NAVIGATORS
 
 from .metrics import wilson_interval
-from .runner import controller_name, run_batch
+from .executor import Backend, Outcome, backend, batch, execute, report
+from .runner import controller_name
 from .scenario import Scenario, load_scenario
 
 SOURCE = "pacnav-sim tune"
@@ -119,7 +120,7 @@ def objective_value(successes: int, runs: int, mean_time_fraction: float) -> flo
 
 @dataclass(frozen=True)
 class Evaluation:
-    """A config flown on every scenario: the metrics JSON of each (`run_batch`), and the pooled score."""
+    """A config flown on every scenario: the metrics JSON of each (`executor.report`), and the pooled score."""
 
     metrics: tuple[dict, ...]
     timeouts_s: tuple[float, ...]
@@ -164,9 +165,15 @@ class Evaluation:
 
 
 def evaluate(scenarios: Sequence[Scenario], config: OnboardConfig, controller: str, seed: int, runs: int,
-             workers: int) -> Evaluation:
-    """Fly `config` on seeds seed … seed+runs−1 of every scenario."""
-    metrics = tuple(run_batch(s, runs, seed, controller, config, workers, progress=False) for s in scenarios)
+             where: Backend) -> Evaluation:
+    """Fly `config` on seeds seed … seed+runs−1 of every scenario, all of them through one `execute`;
+    an interruption is re-raised once the workers have stopped."""
+    batches = [batch(s, runs, seed, controller, config) for s in scenarios]
+    outcome = execute([e for b in batches for e in b], where, progress=False)
+    if outcome.interrupted:
+        raise KeyboardInterrupt
+    metrics = tuple(report(Outcome(b, outcome.summaries[i * runs:(i + 1) * runs], False, outcome.wall_time_s), seed)
+                    for i, b in enumerate(batches))
     return Evaluation(metrics, tuple(s.run.timeout_s for s in scenarios))
 
 
@@ -279,11 +286,12 @@ def run_tune(args) -> int:
         raise SettingsError([f"--controller {controller}: nothing to search (its own config sections: "
                              f"{', '.join(entry.sections) or 'none'})"], SOURCE)
     base = dataclasses.replace(base, planner=dataclasses.replace(base.planner, navigator=controller))
-    workers = args.workers if args.workers > 0 else (os.cpu_count() or 1)
+    where = backend(args.workers, args.scheduler)
     study_name = args.study_name or "+".join(s.name for s in scenarios) + "-" + controller
     study = _open_study(args, study_name, _study_attributes(scenarios, controller, space, args, base),
                         args.sampler_seed)
     earlier = len(study.trials)
+    earlier_complete = len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,)))
     if not earlier:
         study.enqueue_trial({k.key: value_of(base, k.key) for k in space}, user_attrs={"defaults": True})
     train_seeds = _seeds(args.train_seeds, args.runs_per_trial)
@@ -300,7 +308,7 @@ def run_tune(args) -> int:
             print(f"trial {trial.number}: not flown, {'; '.join(exc.errors)}", flush=True)
             raise optuna.TrialPruned() from None
         started = time.perf_counter()
-        e = evaluate(scenarios, config, controller, args.train_seeds, args.runs_per_trial, workers)
+        e = evaluate(scenarios, config, controller, args.train_seeds, args.runs_per_trial, where)
         trial.set_user_attr("successes", e.successes)
         trial.set_user_attr("runs", e.runs)
         trial.set_user_attr("mean_time_fraction", e.mean_time_fraction)
@@ -312,7 +320,9 @@ def run_tune(args) -> int:
     try:
         study.optimize(objective, n_trials=args.trials)
     except KeyboardInterrupt:
-        print(f"interrupted: the finished trials are kept in {args.storage}", flush=True)
+        done = len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,))) - earlier_complete
+        print(f"interrupted: {done} of {args.trials} trials finished; they are kept in {args.storage}, and the "
+              "same command continues the study", file=sys.stderr, flush=True)
         return 130
     complete = study.get_trials(states=(optuna.trial.TrialState.COMPLETE,))
     if not complete:
@@ -321,9 +331,9 @@ def run_tune(args) -> int:
     best_config = configure(base, best.params)
 
     validation_seeds = _seeds(args.validation_seed, args.validation_runs)
-    default_eval = evaluate(scenarios, base, controller, args.validation_seed, args.validation_runs, workers)
+    default_eval = evaluate(scenarios, base, controller, args.validation_seed, args.validation_runs, where)
     best_eval = (default_eval if best_config == base else
-                 evaluate(scenarios, best_config, controller, args.validation_seed, args.validation_runs, workers))
+                 evaluate(scenarios, best_config, controller, args.validation_seed, args.validation_runs, where))
     label = f"best (trial {best.number})"
     print(f"\nbest: trial {best.number} of {len(study.trials)}, value {best.value:.4f} on the training seeds "
           f"(success {best.user_attrs['successes']}/{best.user_attrs['runs']})")

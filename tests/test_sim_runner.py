@@ -10,7 +10,7 @@ import pytest
 from pacnav_onboard.core.pipeline import Pipeline
 from sim_bridge import runner
 from sim_bridge.cli import main
-from sim_bridge.runner import run_batch
+from sim_bridge.executor import run_batch
 from sim_bridge.metrics import METRICS_KEYS, PER_RUN_KEYS
 from sim_bridge.runner import drone_config, run_episode
 from sim_bridge.scenario import load_scenario, scenario_from_mapping
