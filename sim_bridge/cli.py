@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -219,11 +220,22 @@ def cmd_tune(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     command = {"run": cmd_run, "batch": cmd_batch, "sweep": cmd_sweep, "sitl": cmd_sitl, "tune": cmd_tune}
+    if args.command not in ("batch", "sweep", "tune"):
+        return _guarded(command[args.command], args)
+    with executor.interrupt_on_sigterm():
+        status = _guarded(command[args.command], args)
+    if status == 130 and argv is None:
+        # Interrupted on the command line: everything is written and closed. The interpreter's teardown
+        # (freeing the compiled kernels) would take another second or two; the user asked to stop now.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    return status
+
+
+def _guarded(command, args) -> int:
     try:
-        if args.command not in ("batch", "sweep", "tune"):
-            return command[args.command](args)
-        with executor.interrupt_on_sigterm():
-            return command[args.command](args)
+        return command(args)
     except SettingsError as exc:
         print(exc, file=sys.stderr)
         return 2

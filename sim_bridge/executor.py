@@ -186,6 +186,15 @@ class DaskBackend:
             client = Client(self.address, timeout=self.connect_timeout_s, set_as_default=False)
         except (OSError, TimeoutError, ValueError) as exc:
             raise SettingsError([f"--scheduler {self.address}: cannot connect ({exc})"]) from None
+        try:
+            others = {w: v for w, v in client.run(_sources_version).items() if v != SOURCES_VERSION}
+            if others:
+                raise SettingsError([f"--scheduler {self.address}: workers {', '.join(sorted(others))} run another "
+                                     f"version of the code ({', '.join(sorted(set(others.values())))}, here "
+                                     f"{SOURCES_VERSION}); install the same commit on every machine"])
+        except BaseException:
+            client.close(timeout=2)
+            raise
         futures = {client.submit(fly, e, pure=False): i for i, e in enumerate(episodes)}
         try:
             for future in as_completed(futures):
@@ -193,6 +202,10 @@ class DaskBackend:
         finally:
             client.cancel(list(futures))
             client.close(timeout=2)
+
+
+def _sources_version() -> str:
+    return SOURCES_VERSION
 
 
 def backend(workers: int = 1, scheduler: str | None = None) -> Backend:
