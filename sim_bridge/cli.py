@@ -185,7 +185,8 @@ def cmd_sweep(args) -> int:
     results = ResultsFile(args.results or args.out / "episodes.jsonl", args.fresh)
     outcome = executor.execute(episodes, executor.backend(args.workers, args.scheduler), results,
                                not args.quiet, f"sweep {scenario.name}")
-    title = (f"{scenario.name} / {episodes[0].controller}: {args.runs} runs per cell, seeds "
+    flown = "" if any(a.key == "controller.name" for a in axes) else f" / {episodes[0].controller}"
+    title = (f"{scenario.name}{flown}: {args.runs} runs per cell, seeds "
              f"{seed}-{seed + args.runs - 1}")
     written = sweep.write(sweep.cell_metrics(outcome, grid, seed), axes, args.out, title, outcome.interrupted)
     if outcome.interrupted:

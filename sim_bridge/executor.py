@@ -247,13 +247,14 @@ def execute(episodes: Sequence[Episode], where: Backend, results: ResultsFile | 
     with tqdm(total=len(episodes), initial=len(episodes) - len(todo), desc=desc, unit="run",
               disable=not progress) as bar:
         try:
-            with contextlib.closing(where.run([episodes[i] for i in todo])) as finished:
-                for j, summary in finished:
-                    i = todo[j]
-                    summaries[i] = summary
-                    if results is not None:
-                        results.append(episodes[i], summary)
-                    bar.update()
+            if todo:   # a cluster is not even contacted when everything is in the results already
+                with contextlib.closing(where.run([episodes[i] for i in todo])) as finished:
+                    for j, summary in finished:
+                        i = todo[j]
+                        summaries[i] = summary
+                        if results is not None:
+                            results.append(episodes[i], summary)
+                        bar.update()
         except KeyboardInterrupt:
             interrupted = True
     return Outcome(episodes, tuple(summaries), interrupted, time.perf_counter() - started)
