@@ -186,10 +186,15 @@ def plot(metrics: Sequence[dict], axes: Sequence[Axis], path: Path, title: str) 
 
 
 def write(metrics: Sequence[dict], axes: Sequence[Axis], out: Path, title: str, partial: bool) -> list[Path]:
-    """sweep.json, sweep.md and sweep.png in `out`."""
+    """sweep.json, sweep.md and, for a complete sweep, sweep.png in `out`. An interrupted sweep is not
+    drawn (drawing takes seconds, and the user asked to stop) and an earlier figure is removed."""
     out.mkdir(parents=True, exist_ok=True)
     document = {"partial": partial, "axes": {a.key: list(a.values) for a in axes}, "cells": list(metrics)}
     (out / "sweep.json").write_text(json.dumps(document, indent=2, allow_nan=False) + "\n")
-    note = "\nPartial: the sweep was interrupted; a rerun of the same command resumes it.\n" if partial else ""
+    note = ("\nPartial: the sweep was interrupted; the same command resumes it and draws sweep.png.\n"
+            if partial else "")
     (out / "sweep.md").write_text(f"{title}\n\n{table(metrics, axes)}{note}")
+    if partial:
+        (out / "sweep.png").unlink(missing_ok=True)
+        return [out / "sweep.json", out / "sweep.md"]
     return [out / "sweep.json", out / "sweep.md", plot(metrics, axes, out / "sweep.png", title)]

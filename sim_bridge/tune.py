@@ -17,9 +17,11 @@ seeds and runs per trial, or is refused.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import difflib
 import json
+import signal
 import sys
 import time
 import typing
@@ -272,6 +274,39 @@ def _verdict(best: Evaluation, defaults: Evaluation) -> str:
     return f"the 95 % intervals do not overlap: the best is {better} than the defaults"
 
 
+class _BetweenTrials:
+    """Ctrl-C and SIGTERM during a study: inside a trial's evaluation (`raising`) they raise
+    KeyboardInterrupt, which stops the workers and fails that trial, as Optuna expects of an objective;
+    in Optuna's own bookkeeping between trials, which an exception would leave half-written, they ask the
+    study to stop after it."""
+
+    def __init__(self, study: optuna.Study) -> None:
+        self.study, self.requested, self._raising, self._previous = study, False, False, {}
+
+    def _handler(self, signum, frame) -> None:
+        self.requested = True
+        if self._raising:
+            raise KeyboardInterrupt
+        self.study.stop()
+
+    @contextlib.contextmanager
+    def raising(self):
+        if self.requested:   # asked between trials: no new evaluation starts
+            raise KeyboardInterrupt
+        self._raising = True
+        try:
+            yield
+        finally:
+            self._raising = False
+
+    def __enter__(self) -> None:
+        self._previous = {s: signal.signal(s, self._handler) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def __exit__(self, *exc) -> None:
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+
+
 def run_tune(args) -> int:
     """The `pacnav-sim tune` command (arguments as `sim_bridge.cli` parses them)."""
     errors = _check_flags(args)
@@ -300,6 +335,10 @@ def run_tune(args) -> int:
           f"{', '.join(k.key for k in space)}", flush=True)
 
     def objective(trial: optuna.Trial) -> float:
+        with interrupts.raising():
+            return flown(trial)
+
+    def flown(trial: optuna.Trial) -> float:
         params = {k.key: trial.suggest_int(k.key, int(k.low), int(k.high)) if k.integer
                   else trial.suggest_float(k.key, k.low, k.high) for k in space}
         try:
@@ -317,9 +356,13 @@ def run_tune(args) -> int:
               f"{e.median_time()}, value {e.value:.4f} ({time.perf_counter() - started:.0f} s)", flush=True)
         return e.value
 
+    interrupts = _BetweenTrials(study)
     try:
-        study.optimize(objective, n_trials=args.trials)
+        with interrupts:
+            study.optimize(objective, n_trials=args.trials)
     except KeyboardInterrupt:
+        interrupts.requested = True
+    if interrupts.requested:
         done = len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,))) - earlier_complete
         print(f"interrupted: {done} of {args.trials} trials finished; they are kept in {args.storage}, and the "
               "same command continues the study", file=sys.stderr, flush=True)

@@ -56,6 +56,13 @@ class Recording:
             yield pair
 
 
+class Unreachable:
+    """A cluster that must not be contacted."""
+
+    def run(self, episodes):
+        raise AssertionError(f"asked to fly {len(episodes)} episodes")
+
+
 def test_a_results_line_reads_back_to_the_summary_it_was_written_from():
     episodes = batch(tiny(), 2, 20)
     flown = [executor.fly(e) for e in episodes]
@@ -89,6 +96,8 @@ def test_an_interrupted_set_keeps_what_finished_and_a_rerun_flies_only_the_rest(
     assert [without_wall_time(x.as_json()) for x in second.summaries] == \
            [without_wall_time(x.as_json()) for x in reference.summaries]
     assert [json.loads(line)["seed"] for line in results.path.read_text().splitlines()] == [0, 1, 2, 3]
+    third = execute(batch(s, 4, 0), Unreachable(), results, progress=False)   # all there: no backend asked
+    assert third.summaries == second.summaries
 
 
 def test_a_line_cut_short_is_dropped_and_flown_again(tmp_path):

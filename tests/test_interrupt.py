@@ -90,6 +90,7 @@ def test_an_interrupted_sweep_writes_its_partial_table_and_resumes(tmp_path):
     finished = sum(c["runs"] for c in document["cells"])
     assert document["partial"] is True and f"interrupted: {finished} of 600 finished" in stderr
     assert "Partial: the sweep was interrupted" in (tmp_path / "s" / "sweep.md").read_text()
+    assert not (tmp_path / "s" / "sweep.png").exists()
     kept = lines(episodes)
     process = start(tmp_path, *args)   # resumed: the lines already there stay, new ones follow
     wait_for(lambda: len(lines(episodes)) > len(kept), process)
