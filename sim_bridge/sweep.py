@@ -141,9 +141,12 @@ def _curves(ax, metrics: Sequence[dict], x_of, group_of, xlabel: str) -> None:
     xs = sorted({x_of(m["overrides"]) for m in metrics}, key=lambda v: (not isinstance(v, (int, float)), v))
     numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in xs)
     position = (lambda v: v) if numeric else {v: i for i, v in enumerate(xs)}.__getitem__
-    for label, cell in groups.items():
+    # Curves at the same point (e.g. several at 100 %) are drawn slightly apart, so none hides another.
+    span = (max(map(position, xs)) - min(map(position, xs))) or 1.0
+    for g, (label, cell) in enumerate(groups.items()):
         cell = sorted(cell, key=lambda m: position(x_of(m["overrides"])))
-        x = [position(x_of(m["overrides"])) for m in cell]
+        dodge = (g - (len(groups) - 1) / 2) * 0.012 * span
+        x = [position(x_of(m["overrides"])) + dodge for m in cell]
         y = [m["success_rate"] for m in cell]
         err = [[m["success_rate"] - m["success_ci95"][0] for m in cell],
                [m["success_ci95"][1] - m["success_rate"] for m in cell]]
