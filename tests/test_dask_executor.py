@@ -33,7 +33,7 @@ def free_port() -> int:
 
 @pytest.fixture
 def cluster(tmp_path):
-    """(scheduler address, {worker address: its process}); every process is killed afterwards."""
+    """(scheduler address, {worker address: its process}, a client); every process is killed afterwards."""
     run_episode(scenario_from_mapping(SCENARIO), 0)   # compiled once here: the workers load the cache
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     address = f"tcp://127.0.0.1:{free_port()}"
@@ -55,9 +55,11 @@ def cluster(tmp_path):
             workers[worker] = spawn(f"worker{i}", "worker", address, "--host", "127.0.0.1", "--worker-port",
                                     worker.rsplit(":", 1)[1], "--nthreads", "1", "--no-nanny",
                                     "--no-dashboard", "--name", f"w{i}")
+        # One client stays open throughout: the sync clients share its event loop, which would otherwise
+        # stop and restart between them.
         with distributed.Client(address, timeout=60) as client:
             client.wait_for_workers(2, timeout=120)
-        yield address, workers
+            yield address, workers, client
     finally:
         for process in processes:
             if process.poll() is None:
@@ -66,21 +68,20 @@ def cluster(tmp_path):
 
 
 def test_a_batch_completes_on_the_cluster_after_losing_a_worker(cluster, tmp_path):
-    address, workers = cluster
+    address, workers, watcher = cluster
     held_when_killed = []
 
     class LosingAWorker:
         """The cluster, with the first worker seen holding episodes killed after the first result."""
 
         def run(self, episodes):
-            with distributed.Client(address, timeout=60) as watcher:
-                for n, pair in enumerate(DaskBackend(address).run(episodes)):
-                    if n == 0:
-                        busy = {w: tasks for w, tasks in watcher.processing().items() if tasks}
-                        victim = next(iter(busy))
-                        os.killpg(workers[victim].pid, signal.SIGKILL)
-                        held_when_killed.append(len(busy[victim]))
-                    yield pair
+            for n, pair in enumerate(DaskBackend(address).run(episodes)):
+                if n == 0:
+                    busy = {w: tasks for w, tasks in watcher.processing().items() if tasks}
+                    victim = next(iter(busy))
+                    os.killpg(workers[victim].pid, signal.SIGKILL)
+                    held_when_killed.append(len(busy[victim]))
+                yield pair
 
     episodes = batch(scenario_from_mapping(SCENARIO), 16, 100)
     results = ResultsFile(tmp_path / "episodes.jsonl")

@@ -34,8 +34,10 @@ def start(tmp_path: Path, *args: str) -> subprocess.Popen:
     (tmp_path / "tiny.toml").write_text(SCENARIO)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.pop("DASK_SCHEDULER_ADDRESS", None)
+    # A shell's background job ignores SIGINT and its children inherit that; a terminal's command does not.
     return subprocess.Popen([sys.executable, "-m", "sim_bridge.cli", *args, "--scenario", str(tmp_path / "tiny.toml")],
-                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def wait_for(condition, process: subprocess.Popen, timeout_s: float = 240.0) -> None:
