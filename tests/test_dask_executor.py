@@ -57,7 +57,7 @@ def cluster(tmp_path):
                                     "--no-dashboard", "--name", f"w{i}")
         # One client stays open throughout: the sync clients share its event loop, which would otherwise
         # stop and restart between them.
-        with distributed.Client(address, timeout=60) as client:
+        with distributed.Client(address, timeout=60, set_as_default=False) as client:
             client.wait_for_workers(2, timeout=120)
             yield address, workers, client
     finally:
