@@ -1,21 +1,24 @@
 """`pacnav-sim`: the simulator's command line (docs/design.md §7).
 
     pacnav-sim run   --scenario FILE [--controller NAME] [--seed S] [--out DIR] [--force]
-    pacnav-sim batch --scenario FILE --runs R [--controller NAME] [--seed S] --json FILE [--workers W] [--force]
+    pacnav-sim batch --scenario FILE --runs R [--controller NAME] [--seed S] --json FILE [--workers W | --scheduler URL] [--force]
+    pacnav-sim sweep --scenario FILE --set KEY=V1,V2 [--set ...] --runs R [--out DIR] [--workers W | --scheduler URL]
     pacnav-sim sitl  --scenario FILE [--spawn] [--out DIR] [--force]
     pacnav-sim tune  --scenario FILE... --trials N --storage sqlite:///FILE.db [--controller NAME] [--out FILE]
     pacnav-sim replay FILE.mcap [--uav NAME] [--config OTHER.toml] [--out DIR]
     pacnav-sim plot FILE.mcap [--out FILE.png]
     pacnav-sim mcap-info FILE.mcap
 
-`run` and `batch` fly the in-process simulator; `sitl` runs the full stack (MAVLink bridge plus, with
---spawn, one onboard service per drone); `tune` searches the onboard config (`sim_bridge.tune`).
-`--config` gives the onboard config every drone starts from.
+`run`, `batch` and `sweep` fly the in-process simulator (batches and sweeps through `sim_bridge.executor`:
+local processes or a Dask cluster, streamed to a results file a rerun resumes; Ctrl-C keeps the finished
+runs); `sitl` runs the full stack (MAVLink bridge plus, with --spawn, one onboard service per drone);
+`tune` searches the onboard config (`sim_bridge.tune`). `--config` gives the onboard config every drone
+starts from.
 
 Every argument and output path is checked before any work starts; an earlier run's results are never
 overwritten without `--force` (`run` and `sitl` without `--out` pick a new directory).
 Exit status: 0 done, 2 a bad argument, an output path that cannot be written, or an invalid
-scenario/config file (one line per error, no traceback).
+scenario/config file (one line per error, no traceback), 130 interrupted (Ctrl-C, SIGTERM).
 """
 
 from __future__ import annotations
@@ -31,8 +34,10 @@ from pacnav_onboard.command_line import Parser, Version, count, seed, workers
 from pacnav_onboard.config.settings import OnboardConfig, load_config
 from pacnav_onboard.config.schema import SettingsError, to_mapping
 
+from . import executor
+from .executor import ResultsFile
 from .metrics import describe_runs, summarize
-from .runner import controller_name, run_batch, run_episode
+from .runner import controller_name, run_episode
 from .scenario import CONTROLLERS, Scenario, load_scenario
 
 #: files a run leaves in its directory; one of them there means an earlier run's results
@@ -46,6 +51,11 @@ EXAMPLES = {
     "batch": """examples:
   pacnav-sim batch --scenario config/scenarios/forest.toml --runs 50 --workers 2 --json out/forest.json
   pacnav-sim batch --scenario config/scenarios/harsh.toml --runs 20 --seed 5000 --controller boids --json out/h.json""",
+    "sweep": """examples:
+  pacnav-sim sweep --scenario config/scenarios/small.toml --set swarm.count=5,10,20 --set swarm.informed=1,2,4 \\
+      --runs 10 --workers 2 --out out/scaling
+  pacnav-sim sweep --scenario config/scenarios/forest.toml --set controller.name=pacnav,boids --runs 50 \\
+      --scheduler tcp://10.0.0.5:8786 --out out/forest-controllers""",
     "sitl": """examples:
   pacnav-sim sitl --scenario config/scenarios/small.toml --spawn --out out/sitl   # the whole stack, then exit
   pacnav-sim sitl --scenario config/scenarios/small.toml                         # vehicles only, until Ctrl-C""",
@@ -55,6 +65,19 @@ EXAMPLES = {
   pacnav-sim tune --scenario config/scenarios/dense.toml --controller boids --trials 15 \\
       --storage sqlite:///out/tune.db --out out/dense-boids.toml""",
 }
+
+
+SCHEDULER_HELP = ("Dask scheduler to fly the episodes on, e.g. tcp://10.0.0.5:8786 (default: "
+                  "$DASK_SCHEDULER_ADDRESS if set, else local processes; see docs/scaling.md)")
+
+
+def executor_flags(sub: Parser, results_default: str) -> None:
+    """Where the episodes fly and the results file that streams them (`sim_bridge.executor`)."""
+    sub.add_argument("--workers", type=workers, default=1, help="worker processes (default 1; 0 = all cores)")
+    sub.add_argument("--scheduler", help=SCHEDULER_HELP)
+    sub.add_argument("--results", type=Path,
+                     help=f"episodes file (JSON lines) a rerun resumes from (default: {results_default})")
+    sub.add_argument("--fresh", action="store_true", help="start the episodes file anew instead of resuming")
 
 
 def _parser() -> Parser:
@@ -88,9 +111,22 @@ def _parser() -> Parser:
     common(batch)
     batch.add_argument("--runs", type=count, required=True, help="number of runs, >= 1")
     batch.add_argument("--json", type=Path, required=True, help="metrics JSON file to write")
-    batch.add_argument("--workers", type=workers, default=1, help="worker processes (default 1; 0 = all cores)")
     batch.add_argument("--quiet", action="store_true", help="no progress bar")
     batch.add_argument("--force", action="store_true", help="overwrite an existing --json file")
+    executor_flags(batch, "the --json path with .episodes.jsonl")
+
+    sweep = command("sweep", "every combination of --set values, R runs each: table and curves",
+                    "Fly R episodes for every combination of the --set values (any scenario key), through the "
+                    "same executor as batch, and write sweep.json, sweep.md (success with Wilson intervals, "
+                    "time to goal) and sweep.png (success against each key).")
+    common(sweep)
+    sweep.add_argument("--set", dest="axes", action="append", required=True, metavar="KEY=V1,V2,...",
+                       help="a scenario key and its values, e.g. swarm.count=5,10,20 (repeat for more keys)")
+    sweep.add_argument("--runs", type=count, required=True, help="runs per combination (seeds S, S+1, ...)")
+    sweep.add_argument("--out", type=Path, default=Path("out/sweep"),
+                       help="directory for sweep.json, sweep.md, sweep.png (default out/sweep)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    executor_flags(sweep, "episodes.jsonl in --out")
 
     sitl = command("sitl", "full stack: MAVLink bridge (+ --spawn: one service per drone)",
                    "Run the world in real time behind one emulated autopilot per drone and publish each drone's "
@@ -130,6 +166,7 @@ def _parser() -> Parser:
     tune.add_argument("--validation-runs", type=int, default=20, help="validation runs per scenario (default 20)")
     tune.add_argument("--sampler-seed", type=seed, default=0, help="seed of the TPE sampler (default 0)")
     tune.add_argument("--workers", type=int, default=1, help="worker processes (default 1; 0 = all cores)")
+    tune.add_argument("--scheduler", help=SCHEDULER_HELP)
     tune.add_argument("--out", type=Path, default=Path("out/best.toml"), help="best config (default out/best.toml)")
 
     replay = commands.add_parser("replay", help="feed a recording's inputs through a fresh pipeline, compare")
@@ -260,16 +297,50 @@ def cmd_batch(args) -> int:
     from .kernels import prepared
 
     scenario, config = _load(args)
-    output_file(args, "--json", args.json, force=args.force)
-    workers = args.workers if args.workers > 0 else (os.cpu_count() or 1)
+    results_path = args.results or args.json.with_suffix(".episodes.jsonl")
+    # a rerun that resumes its episodes file rewrites the summary it wrote before
+    output_file(args, "--json", args.json, force=args.force or (results_path.exists() and not args.fresh))
     seed = scenario.seed if args.seed is None else args.seed
+    results = ResultsFile(results_path, args.fresh)
     prepared(scenario, config, args.controller)   # once here: the workers load the cache
-    metrics = run_batch(scenario, args.runs, seed, args.controller, config, workers, not args.quiet)
-    _write_json(args.json, _describe(metrics, args, scenario, config))
+    episodes = executor.batch(scenario, args.runs, seed, args.controller, config)
+    outcome = executor.execute(episodes, executor.backend(args.workers, args.scheduler), results,
+                               not args.quiet, f"{scenario.name}/{episodes[0].controller}")
+    metrics = _describe(executor.report(outcome, seed), args, scenario, config)
+    _write_json(args.json, metrics)
+    if outcome.interrupted:
+        return _interrupted(outcome, f"wrote {args.json} (partial)", results)
     print(_headline(metrics))
     print(_failure_line(metrics))
-    print(f"wrote {args.json}")
+    print(f"wrote {args.json} ({results.path}: one line per episode)")
     return 0
+
+
+def cmd_sweep(args) -> int:
+    from . import sweep   # matplotlib only when a sweep is drawn
+
+    scenario, config = _load(args)
+    axes = [sweep.parse_axis(text) for text in args.axes]
+    seed = scenario.seed if args.seed is None else args.seed
+    grid, episodes = sweep.sweep_episodes(scenario, axes, args.runs, seed, args.controller, config)
+    results = ResultsFile(args.results or args.out / "episodes.jsonl", args.fresh)
+    outcome = executor.execute(episodes, executor.backend(args.workers, args.scheduler), results,
+                               not args.quiet, f"sweep {scenario.name}")
+    flown = "" if any(a.key == "controller.name" for a in axes) else f" / {episodes[0].controller}"
+    title = (f"{scenario.name}{flown}: {args.runs} runs per cell, seeds "
+             f"{seed}-{seed + args.runs - 1}")
+    written = sweep.write(sweep.cell_metrics(outcome, grid, seed), axes, args.out, title, outcome.interrupted)
+    if outcome.interrupted:
+        return _interrupted(outcome, f"wrote {', '.join(map(str, written))} (partial)", results)
+    print((args.out / "sweep.md").read_text(), end="")
+    print(f"wrote {', '.join(map(str, written))} ({results.path}: one line per episode)")
+    return 0
+
+
+def _interrupted(outcome: executor.Outcome, wrote: str, results: ResultsFile) -> int:
+    print(f"interrupted: {outcome.finished_of()}; {wrote}; the same command resumes from {results.path}",
+          file=sys.stderr)
+    return 130
 
 
 def cmd_sitl(args) -> int:
@@ -368,12 +439,30 @@ def cmd_mcap_info(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    command = {"run": cmd_run, "batch": cmd_batch, "sweep": cmd_sweep, "sitl": cmd_sitl, "tune": cmd_tune,
+               "replay": cmd_replay, "plot": cmd_plot, "mcap-info": cmd_mcap_info}
+    if args.command not in ("batch", "sweep", "tune"):
+        return _guarded(command[args.command], args)
+    with executor.interrupt_on_sigterm():
+        status = _guarded(command[args.command], args)
+    if status == 130 and argv is None:
+        # Interrupted on the command line: everything is written and closed. The interpreter's teardown
+        # (freeing the compiled kernels) would take another second or two; the user asked to stop now.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    return status
+
+
+def _guarded(command, args) -> int:
     try:
-        return {"run": cmd_run, "batch": cmd_batch, "sitl": cmd_sitl, "tune": cmd_tune, "replay": cmd_replay,
-                "plot": cmd_plot, "mcap-info": cmd_mcap_info}[args.command](args)
+        return command(args)
     except SettingsError as exc:
         print(exc, file=sys.stderr)
         return 2
+    except KeyboardInterrupt:   # before or after the episodes, which `executor.execute` interrupts itself
+        print(f"pacnav-sim {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -125,8 +125,8 @@ def no_work(monkeypatch):
     def fly(*args, **kwargs):
         pytest.fail("work started before the arguments were checked")
 
-    for name in ("run_episode", "run_batch"):
-        monkeypatch.setattr(sim_cli, name, fly)
+    monkeypatch.setattr(sim_cli, "run_episode", fly)
+    monkeypatch.setattr(sim_cli.executor, "execute", fly)
     monkeypatch.setattr("sim_bridge.kernels.prepare", fly)
 
 
