@@ -35,6 +35,7 @@ from pacnav_onboard.config.settings import OnboardConfig
 from .metrics import CollisionEvent, RunOutcome, RunSummary, summarize
 from .runner import controller_name, run_summary
 from .scenario import Scenario
+from .world import uav_index
 
 # The digest of the sources that the kernel cache directory is named for (pacnav_onboard/__init__.py):
 # results of other code are not this code's results.
@@ -83,7 +84,7 @@ def row(episode: Episode, summary: RunSummary) -> dict:
 def summary_from_row(data: dict) -> RunSummary:
     """The `RunSummary` a results-file line was written from (`row`)."""
     m = data["metrics"]
-    events = tuple(CollisionEvent(t, kind, a, b, (x, y)) for t, kind, a, b, x, y in data["collision_events"])
+    events = tuple(CollisionEvent(t, kind, a, b, tuple(position)) for t, kind, a, b, *position in data["collision_events"])
     outcome = RunOutcome(
         m["success"], m["time_to_goal_s"], events,
         float("inf") if m["min_separation_m"] is None else m["min_separation_m"],
@@ -91,7 +92,7 @@ def summary_from_row(data: dict) -> RunSummary:
         tuple(m["arrival_time_s"]), m["failure"])
     return RunSummary(m["seed"], outcome, len(m["arrival_time_s"]), m["target_switches"], m["sim_time_s"],
                       m["wall_time_s"], {k: tuple(v) for k, v in m["time_s"].items()}, tuple(m["target_losses"]),
-                      tuple(m["forced_switches"]))
+                      tuple(m["forced_switches"]), tuple(uav_index(name) for name in m["informed_drones"]))
 
 
 class ResultsFile:
@@ -197,7 +198,8 @@ class DaskBackend:
             raise
         futures = {client.submit(fly, e, pure=False): i for i, e in enumerate(episodes)}
         try:
-            for future in as_completed(futures):
+            # the client is not the default one (a caller may have its own), so as_completed is told its loop
+            for future in as_completed(futures, loop=client.loop):
                 yield futures[future], future.result()
         finally:
             client.cancel(list(futures))

@@ -335,8 +335,14 @@ def run_tune(args) -> int:
           f"{', '.join(k.key for k in space)}", flush=True)
 
     def objective(trial: optuna.Trial) -> float:
-        with interrupts.raising():
-            return flown(trial)
+        try:
+            with interrupts.raising():
+                return flown(trial)
+        except KeyboardInterrupt:
+            # a failed trial would be logged with its traceback; an interrupted one is pruned, and the
+            # study stops after it
+            study.stop()
+            raise optuna.TrialPruned("interrupted") from None
 
     def flown(trial: optuna.Trial) -> float:
         params = {k.key: trial.suggest_int(k.key, int(k.low), int(k.high)) if k.integer

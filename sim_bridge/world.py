@@ -23,6 +23,11 @@ def uav_name(instance: int) -> str:
     return f"uav{instance + 1}"
 
 
+def uav_index(name: str) -> int:
+    """The instance `uav_name` gave `name`."""
+    return int(name.removeprefix("uav")) - 1
+
+
 @dataclass(frozen=True, eq=False)
 class Forest:
     """Trunks as circles, with a KD-tree over their centres for range-limited queries."""

@@ -70,7 +70,10 @@ class Autopilot(FakeAutopilot):
 
 def config(**service) -> OnboardConfig:
     base = OnboardConfig()
+    # the harness shows one neighbour: with the default regroup_min_neighbours (2) this informed drone
+    # would rightly turn back for a second one instead of heading for the goal
     return replace(base, mission=MissionSettings(goal_enu_m=(40.0, 0.0)),
+                   planner=replace(base.planner, regroup_min_neighbours=1),
                    service=replace(ServiceSettings(uav=UAV, auto_takeoff=True), **service))
 
 
