@@ -237,7 +237,9 @@ def encode_telemetry(t: Telemetry) -> bytes:
             "id": t.target_id, "position_enu_m": vec(t.target_enu_m)},
         "tracks": [{"id": k.track_id, "identity": k.identity, "position_enu_m": vec(k.position_enu_m),
                     "velocity_enu_m_s": vec(k.velocity_enu_m_s)} for k in t.tracks],
-        "health": dict(t.health), "counters": {k: int(v) for k, v in t.counters.items()},
+        # NumPy scalars (a freshness test on NumPy times gives np.bool_) travel as the JSON values they are
+        "health": {k: v.item() if isinstance(v, np.generic) else v for k, v in t.health.items()},
+        "counters": {k: int(v) for k, v in t.counters.items()},
     })
 
 

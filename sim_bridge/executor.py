@@ -259,6 +259,12 @@ def execute(episodes: Sequence[Episode], where: Backend, results: ResultsFile | 
                         bar.update()
         except KeyboardInterrupt:
             interrupted = True
+        except SystemError as exc:
+            # a Ctrl-C that lands inside a compiled kernel in this process surfaces as numba's SystemError
+            # ("returned a result with an exception set") caused by the KeyboardInterrupt
+            if not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
+                raise
+            interrupted = True
     return Outcome(episodes, tuple(summaries), interrupted, time.perf_counter() - started)
 
 

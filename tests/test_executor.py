@@ -157,3 +157,28 @@ def test_a_sweep_flies_every_combination_writes_table_and_curves_and_resumes(tmp
     reference = [run_episode(sweep.apply(tiny(), (("swarm.count", 3), ("swarm.informed", 1))), seed).summary()
                  for seed in (4, 5)]
     assert [without_wall_time(r) for r in cell["per_run"]] == [without_wall_time(r.as_json()) for r in reference]
+
+
+class InterruptedInKernel:
+    """A backend whose first episode is interrupted inside a compiled kernel: numba turns the
+    KeyboardInterrupt into a SystemError caused by it."""
+
+    def run(self, episodes):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as interrupt:
+            raise SystemError("CPUDispatcher returned a result with an exception set") from interrupt
+        yield   # a generator, like every backend
+
+
+class BrokenKernel:
+    def run(self, episodes):
+        raise SystemError("a real failure")
+        yield
+
+
+def test_a_ctrl_c_inside_a_kernel_is_an_interrupt_and_any_other_system_error_is_not():
+    outcome = execute(batch(tiny(), 2, 0), InterruptedInKernel(), progress=False)
+    assert outcome.interrupted and outcome.finished_of() == "0 of 2 finished"
+    with pytest.raises(SystemError, match="a real failure"):
+        execute(batch(tiny(), 2, 0), BrokenKernel(), progress=False)

@@ -60,6 +60,14 @@ def test_request_and_telemetry_round_trip():
     assert g.health == {"link_up": True, "failsafe": None} and g.informed
 
 
+def test_telemetry_health_with_numpy_scalars_encodes_as_plain_json():
+    # a freshness test on NumPy times gives np.bool_, which json cannot encode by itself
+    t = p.Telemetry(t_s=1.0, uav="uav1", phase="navigating",
+                    health={"state_fresh": np.bool_(True), "scan_fresh": np.bool_(False), "age_s": np.float64(0.5)})
+    assert p.decode_telemetry(p.encode_telemetry(t)).health == {"state_fresh": True, "scan_fresh": False,
+                                                                "age_s": 0.5}
+
+
 def with_header(version=p.VERSION, kind=p.Kind.DETECTIONS, magic=p.MAGIC) -> bytes:
     return struct.pack("<2sBB", magic, version, kind)
 
