@@ -318,11 +318,15 @@ def cmd_batch(args) -> int:
 
 def cmd_sweep(args) -> int:
     from . import sweep   # matplotlib only when a sweep is drawn
+    from .kernels import prepared
 
     scenario, config = _load(args)
     axes = [sweep.parse_axis(text) for text in args.axes]
     seed = scenario.seed if args.seed is None else args.seed
     grid, episodes = sweep.sweep_episodes(scenario, axes, args.runs, seed, args.controller, config)
+    # every kernel loaded before the first episode, as for batch: a Ctrl-C that lands while numba loads
+    # one from its cache mid-run can crash the process
+    prepared(scenario, config, args.controller)
     results = ResultsFile(args.results or args.out / "episodes.jsonl", args.fresh)
     outcome = executor.execute(episodes, executor.backend(args.workers, args.scheduler), results,
                                not args.quiet, f"sweep {scenario.name}")
