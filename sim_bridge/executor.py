@@ -22,10 +22,11 @@ import json
 import multiprocessing
 import os
 import signal
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator, Protocol, Sequence
+from typing import Any, Callable, Iterator, Protocol, Sequence
 
 from tqdm import tqdm
 
@@ -69,9 +70,11 @@ class Episode:
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def fly(episode: Episode) -> RunSummary:
-    """One episode reduced to its summary: the work item every backend runs."""
-    return run_summary(episode.seed, episode.scenario, episode.controller, episode.config)
+def fly(episode: Episode, tick: Callable[[], None] | None = None) -> RunSummary:
+    """One episode reduced to its summary: the work item every backend runs. `tick`, if given, is called
+    between the simulator's ticks."""
+    return run_summary(episode.seed, episode.scenario, episode.controller, episode.config,
+                       None if tick is None else lambda *_: tick())
 
 
 def row(episode: Episode, summary: RunSummary) -> dict:
@@ -150,8 +153,9 @@ class LocalBackend:
 
     def run(self, episodes: Sequence[Episode]) -> Iterator[tuple[int, RunSummary]]:
         if self.workers <= 1 or len(episodes) <= 1:
-            for i, episode in enumerate(episodes):
-                yield i, fly(episode)
+            with _interrupts_between_ticks() as tick:
+                for i, episode in enumerate(episodes):
+                    yield i, fly(episode, tick)
             return
         # spawn, not fork: workers start clean of the parent's threads (tqdm's monitor, BLAS pools). They
         # ignore SIGINT: a Ctrl-C reaches the whole process group, and the parent alone decides.
@@ -162,6 +166,41 @@ class LocalBackend:
         finally:
             pool.terminate()
             pool.join()
+
+
+class _Deferred:
+    """A signal handler that only notes the interrupt; `__call__` raises it at a safe point."""
+
+    def __init__(self) -> None:
+        self.pending = False
+
+    def note(self, signum: int, frame: object) -> None:
+        self.pending = True
+
+    def __call__(self) -> None:
+        if self.pending:
+            self.pending = False
+            raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _interrupts_between_ticks() -> Iterator[Callable[[], None]]:
+    """Within, the signals that would raise KeyboardInterrupt (SIGINT, and SIGTERM under
+    `interrupt_on_sigterm`) only note it, and the yielded check raises it between the simulator's ticks:
+    raised where it lands, it can land inside a compiled kernel or numba's cache loading, which turn it
+    into a SystemError or a crash."""
+    deferred = _Deferred()
+    taken = {}
+    if threading.current_thread() is threading.main_thread():   # handlers can be set only there
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            if signal.getsignal(signum) is signal.default_int_handler:
+                taken[signum] = signal.signal(signum, deferred.note)
+    try:
+        yield deferred
+        deferred()   # one noted after the last tick
+    finally:
+        for signum, previous in taken.items():
+            signal.signal(signum, previous)
 
 
 def _ignore_sigint() -> None:
@@ -258,12 +297,6 @@ def execute(episodes: Sequence[Episode], where: Backend, results: ResultsFile | 
                             results.append(episodes[i], summary)
                         bar.update()
         except KeyboardInterrupt:
-            interrupted = True
-        except SystemError as exc:
-            # a Ctrl-C that lands inside a compiled kernel in this process surfaces as numba's SystemError
-            # ("returned a result with an exception set") caused by the KeyboardInterrupt
-            if not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
-                raise
             interrupted = True
     return Outcome(episodes, tuple(summaries), interrupted, time.perf_counter() - started)
 

@@ -204,6 +204,6 @@ def run_episode(scenario: Scenario, seed: int | None = None, controller: str | N
 
 
 def run_summary(seed: int, scenario: Scenario, controller: str | None = None,
-                config: OnboardConfig | None = None) -> RunSummary:
+                config: OnboardConfig | None = None, probe: Probe | None = None) -> RunSummary:
     """One episode reduced to its summary (what a batch worker sends back, `executor.fly`)."""
-    return run_episode(scenario, seed, controller, config).summary()
+    return run_episode(scenario, seed, controller, config, probe).summary()

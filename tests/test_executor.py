@@ -6,6 +6,7 @@ cluster in test_dask_executor.py."""
 import dataclasses
 import json
 import math
+import signal
 from pathlib import Path
 
 import pytest
@@ -159,26 +160,23 @@ def test_a_sweep_flies_every_combination_writes_table_and_curves_and_resumes(tmp
     assert [without_wall_time(r) for r in cell["per_run"]] == [without_wall_time(r.as_json()) for r in reference]
 
 
-class InterruptedInKernel:
-    """A backend whose first episode is interrupted inside a compiled kernel: numba turns the
-    KeyboardInterrupt into a SystemError caused by it."""
+def test_a_ctrl_c_in_this_process_is_raised_between_ticks_not_where_it_lands(monkeypatch):
+    """Raised where it lands, a Ctrl-C can land inside a compiled kernel (numba then reports a SystemError
+    or crashes): the in-process backend notes it and raises it at the next tick."""
+    ticks_after_signal = []
 
-    def run(self, episodes):
-        try:
-            raise KeyboardInterrupt
-        except KeyboardInterrupt as interrupt:
-            raise SystemError("CPUDispatcher returned a result with an exception set") from interrupt
-        yield   # a generator, like every backend
+    def episode_with_a_ctrl_c_inside_its_second(seed, scenario, controller, config, probe):
+        if seed == 1:
+            signal.raise_signal(signal.SIGINT)      # lands "inside a kernel" of seed 1's episode
+            ticks_after_signal.append("kernel returned")
+        for _ in range(3):
+            probe()
+            if seed == 1:
+                ticks_after_signal.append("tick")
+        return run_episode(scenario, seed, controller, config).summary()
 
-
-class BrokenKernel:
-    def run(self, episodes):
-        raise SystemError("a real failure")
-        yield
-
-
-def test_a_ctrl_c_inside_a_kernel_is_an_interrupt_and_any_other_system_error_is_not():
-    outcome = execute(batch(tiny(), 2, 0), InterruptedInKernel(), progress=False)
-    assert outcome.interrupted and outcome.finished_of() == "0 of 2 finished"
-    with pytest.raises(SystemError, match="a real failure"):
-        execute(batch(tiny(), 2, 0), BrokenKernel(), progress=False)
+    monkeypatch.setattr(executor, "run_summary", episode_with_a_ctrl_c_inside_its_second)
+    outcome = execute(batch(tiny(), 3, 0), LocalBackend(1), progress=False)
+    assert outcome.interrupted and outcome.finished_of() == "1 of 3 finished"
+    assert ticks_after_signal == ["kernel returned"]         # raised at the first tick after it, not before
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

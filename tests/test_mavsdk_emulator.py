@@ -21,8 +21,9 @@ from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from drivers.autopilot import Flavour, Mode
+from sim_bridge.emulator.rules import TAKEOFF_COMPLETE
 
-from tests.mavlink_support import emulator_thread, free_udp_port
+from tests.mavlink_support import emulator_thread, free_udp_port, wait_until
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -74,6 +75,10 @@ def test_takeoff_offboard_velocity_ned_and_body_then_land(flavour, autopilot):
             await action.takeoff()
             await poll(telemetry.position_velocity_ned, lambda v: v.position.down_m < -1.4, 8.0, "take-off height")
             assert await telemetry.in_air()
+            # The telemetry can show the height a tick before the take-off rule sees it, and an offboard
+            # start in that tick ends the take-off unfinished (as on PX4): wait for it to be done.
+            await wait_until(lambda: TAKEOFF_COMPLETE in [text for _, text in thread.snapshot().events], 3.0,
+                             "the take-off to complete")
 
             # MAVSDK's offboard examples: one setpoint, then start (no pre-stream of our own)
             await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 90.0))
@@ -101,7 +106,7 @@ def test_takeoff_offboard_velocity_ned_and_body_then_land(flavour, autopilot):
             landed = ["touchdown", "disarmed (landed)"]
             if flavour is Flavour.PX4:                   # back to the Hold that offboard.stop() asked for
                 landed.append("mode land -> hold (after disarming)")
-            assert "take-off complete" in texts and texts[-len(landed):] == landed
+            assert texts[-len(landed):] == landed
 
     with emulator_thread(flavour, port) as thread:
         asyncio.run(scenario(thread))

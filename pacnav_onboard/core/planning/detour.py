@@ -64,9 +64,11 @@ def _clear_turn(p_x, p_y, heading, obstacles, lookahead_m, clearance_m, side, st
             if not _blocked(p_x, p_y, math.cos(heading + turn), math.sin(heading + turn), obstacles,
                             lookahead_m, clearance_m):
                 return turn
+    if side == 0:
+        return math.nan
     for k in range(1, steps + 1):   # the committed side is closed all the way round: the other one
         turn = -side * k * step_rad
-        if side != 0 and not _blocked(p_x, p_y, math.cos(heading + turn), math.sin(heading + turn), obstacles,
-                                      lookahead_m, clearance_m):
+        if not _blocked(p_x, p_y, math.cos(heading + turn), math.sin(heading + turn), obstacles,
+                        lookahead_m, clearance_m):
             return turn
     return math.nan
