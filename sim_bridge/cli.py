@@ -64,6 +64,16 @@ EXAMPLES = {
       --workers 2 --out out/pacnav-harsh.toml
   pacnav-sim tune --scenario config/scenarios/dense.toml --controller boids --trials 15 \\
       --storage sqlite:///out/tune.db --out out/dense-boids.toml""",
+    "replay": """examples:
+  pacnav-sim run --scenario config/scenarios/small.toml --record out/small.mcap   # record a run first
+  pacnav-sim replay out/small.mcap                                   # the same commands: the pipeline is deterministic
+  pacnav-sim replay out/small.mcap --uav uav2 --config other.toml --out out/replay   # what other keys would do""",
+    "plot": """examples:
+  pacnav-sim plot out/small.mcap                                     # out/small.png
+  pacnav-sim plot out/sitl/world.mcap --out out/sitl/world.png       # a SITL world (sitl --record out/sitl)""",
+    "mcap-info": """examples:
+  pacnav-sim mcap-info out/small.mcap
+  pacnav-sim mcap-info out/sitl/uav1.mcap                            # one service's recording""",
 }
 
 
@@ -169,17 +179,23 @@ def _parser() -> Parser:
     tune.add_argument("--scheduler", help=SCHEDULER_HELP)
     tune.add_argument("--out", type=Path, default=Path("out/best.toml"), help="best config (default out/best.toml)")
 
-    replay = commands.add_parser("replay", help="feed a recording's inputs through a fresh pipeline, compare")
+    replay = command("replay", "feed a recording's inputs through a fresh pipeline, compare",
+                     "Rebuild each recorded drone's pipeline from the config in the file, feed it the recorded "
+                     "inputs and compare its commands and targets with the recorded ones (docs/recording.md).")
     replay.add_argument("file", type=Path, help="MCAP recording (pacnav-sim run --record, pacnav-onboard --record)")
     replay.add_argument("--uav", action="append", help="replay only this drone (repeatable; default: all)")
     replay.add_argument("--config", type=Path, help="replace these keys of the recorded config (TOML)")
     replay.add_argument("--out", type=Path, help="write the replayed flight as DIR/replay.mcap and DIR/replay.png")
 
-    plot = commands.add_parser("plot", help="the run plot of a recorded pacnav-sim run or SITL world")
+    plot = command("plot", "the run plot of a recorded pacnav-sim run or SITL world",
+                   "Draw the run plot (trajectories, trunks, goal, who followed whom) from a recording that has "
+                   "the world in it.")
     plot.add_argument("file", type=Path, help="MCAP recording with the world (run --record, sitl --record)")
     plot.add_argument("--out", type=Path, help="PNG to write (default: next to the recording)")
 
-    info = commands.add_parser("mcap-info", help="message count and rate per channel of a recording")
+    info = command("mcap-info", "message count and rate per channel of a recording",
+                   "List each channel of a recording with its message count and rate, and say whether the file "
+                   "was closed.")
     info.add_argument("file", type=Path, help="MCAP recording")
     return parser
 

@@ -59,7 +59,7 @@ def _in_process(seed: int | None, out: Path) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sim_bridge.demo", description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, help="seed (default: the scenario's)")
-    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory (default: out/demo)")
+    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory, replaced by each demo (default: out/demo)")
     parser.add_argument("--in-process", action="store_true",
                         help="the lock-step simulator instead of the full stack: seconds, but the first run on a "
                              "machine compiles the kernels first (20-40 s on 2 cores)")

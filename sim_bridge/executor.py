@@ -153,7 +153,7 @@ class LocalBackend:
 
     def run(self, episodes: Sequence[Episode]) -> Iterator[tuple[int, RunSummary]]:
         if self.workers <= 1 or len(episodes) <= 1:
-            with _interrupts_between_ticks() as tick:
+            with _signals_between_ticks() as tick:
                 for i, episode in enumerate(episodes):
                     yield i, fly(episode, tick)
             return
@@ -169,37 +169,39 @@ class LocalBackend:
 
 
 class _Deferred:
-    """A signal handler that only notes the interrupt; `__call__` raises it at a safe point."""
+    """Signal handlers that only note a signal; `__call__`, at a safe point, runs the handler each replaced."""
 
     def __init__(self) -> None:
-        self.pending = False
+        self.replaced: dict[int, Callable] = {}
+        self.pending: list[int] = []
 
     def note(self, signum: int, frame: object) -> None:
-        self.pending = True
+        self.pending.append(signum)
 
     def __call__(self) -> None:
-        if self.pending:
-            self.pending = False
-            raise KeyboardInterrupt
+        while self.pending:
+            signum = self.pending.pop(0)
+            self.replaced[signum](signum, None)
 
 
 @contextlib.contextmanager
-def _interrupts_between_ticks() -> Iterator[Callable[[], None]]:
-    """Within, the signals that would raise KeyboardInterrupt (SIGINT, and SIGTERM under
-    `interrupt_on_sigterm`) only note it, and the yielded check raises it between the simulator's ticks:
-    raised where it lands, it can land inside a compiled kernel or numba's cache loading, which turn it
-    into a SystemError or a crash."""
+def _signals_between_ticks() -> Iterator[Callable[[], None]]:
+    """Within, SIGINT's and SIGTERM's Python handlers (KeyboardInterrupt, `interrupt_on_sigterm`'s, tune's)
+    run only when the yielded check is called, between the simulator's ticks: run where the signal lands,
+    a KeyboardInterrupt can land inside a compiled kernel or numba's cache loading, which turn it into a
+    SystemError or a crash."""
     deferred = _Deferred()
-    taken = {}
     if threading.current_thread() is threading.main_thread():   # handlers can be set only there
         for signum in (signal.SIGINT, signal.SIGTERM):
-            if signal.getsignal(signum) is signal.default_int_handler:
-                taken[signum] = signal.signal(signum, deferred.note)
+            previous = signal.getsignal(signum)
+            if callable(previous):
+                deferred.replaced[signum] = previous
+                signal.signal(signum, deferred.note)
     try:
         yield deferred
         deferred()   # one noted after the last tick
     finally:
-        for signum, previous in taken.items():
+        for signum, previous in deferred.replaced.items():
             signal.signal(signum, previous)
 
 
