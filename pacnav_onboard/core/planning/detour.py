@@ -6,7 +6,10 @@ into a pocket between trunks, n and c cancel and the drone dithers in place (in 
 follower left behind in most failed runs). This looks `lookahead_m` ahead along n: if a scan obstacle
 lies within `clearance_m` of that segment, n is turned, keeping its norm, to the nearest direction whose
 segment is clear; while a detour lasts it keeps turning to the same side, so that it does not swap
-sides every tick in front of a trunk it sees head-on.
+sides every tick in front of a trunk it sees head-on, but only up to a quarter turn: a larger turn to
+the committed side points back the way the drone came, and in a pocket of trunks it then dithers between
+that and the avoidance until the timeout (`dense`, 4 informed, seeds 7016, 7021, 7048: the straggler was
+an informed drone held there), so beyond it the smallest turn either side is taken.
 The avoidance stays in charge near trunks and drones; neighbours are not obstacles here (they move).
 Only an n that aims at a place is turned (`Navigator.detours`); a steering sum such as boids' is not.
 """
@@ -20,6 +23,7 @@ import numpy as np
 from pacnav_onboard.core.compiled import kernel
 
 STEP_RAD = math.radians(5.0)   # angular resolution of the search, fine against a 2° LiDAR
+COMMIT_MAX_RAD = 0.5 * math.pi  # the largest turn the committed side is kept for
 
 
 def detour(position_enu_m: np.ndarray, n_enu_m_s: np.ndarray, obstacles_enu_m: np.ndarray, lookahead_m: float,
@@ -53,22 +57,21 @@ def _blocked(p_x, p_y, d_x, d_y, obstacles, lookahead_m, clearance_m):
 @kernel
 def _clear_turn(p_x, p_y, heading, obstacles, lookahead_m, clearance_m, side, step_rad):
     """The turn (rad, signed) that makes the segment clear: 0 when straight ahead is; while a detour
-    lasts (`side` ≠ 0) the smallest one on that side, else on the other; at the start of a detour the
+    lasts (`side` ≠ 0) the smallest one on that side up to a quarter turn; otherwise (and beyond) the
     smallest on either side (counter-clockwise on a tie); NaN when nothing is clear."""
     steps = int(math.pi / step_rad)
+    if side != 0:
+        for k in range(int(COMMIT_MAX_RAD / step_rad) + 1):
+            turn = side * k * step_rad
+            if not _blocked(p_x, p_y, math.cos(heading + turn), math.sin(heading + turn), obstacles,
+                            lookahead_m, clearance_m):
+                return turn
     for k in range(steps + 1):
         for sign in (1.0, -1.0):
-            if (side != 0 and sign != side) or (k == 0 and sign < 0):
+            if k == 0 and sign < 0:
                 continue
             turn = sign * k * step_rad
             if not _blocked(p_x, p_y, math.cos(heading + turn), math.sin(heading + turn), obstacles,
                             lookahead_m, clearance_m):
                 return turn
-    if side == 0:
-        return math.nan
-    for k in range(1, steps + 1):   # the committed side is closed all the way round: the other one
-        turn = -side * k * step_rad
-        if not _blocked(p_x, p_y, math.cos(heading + turn), math.sin(heading + turn), obstacles,
-                        lookahead_m, clearance_m):
-            return turn
     return math.nan
