@@ -61,6 +61,16 @@ def test_the_other_side_when_the_committed_one_is_closed_and_n_unchanged_when_al
     assert np.array_equal(n, EAST) and side == 0
 
 
+def test_the_committed_side_is_kept_only_up_to_a_quarter_turn():
+    # ahead blocked for ±30°, and counter-clockwise blocked from 30° to 110°: kept, that side would turn n
+    # back the way it came (beyond 90°), so the smallest turn either side is taken, clockwise at 30–35°
+    fan = [[2.0 * math.cos(a), 2.0 * math.sin(a)] for a in np.radians(np.arange(0.0, 111.0, 10.0))]
+    n, side = run(fan, side=1)
+    assert side == -1 and -math.radians(40.0) <= turn_of(n) <= -math.radians(30.0)
+    n, side = run(fan)
+    assert side == -1                           # what a fresh detour would take too
+
+
 def config(**planner):
     return from_mapping(OnboardConfig, {"mission": {"goal_enu_m": [30.0, 0.0]}, "planner": planner})
 
