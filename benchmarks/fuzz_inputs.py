@@ -20,86 +20,37 @@ import argparse
 import asyncio
 import collections
 import contextlib
-import math
 import random
 import socket
-import struct
 import sys
 import time
 import tomllib
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Callable, Iterator
-
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from drivers import payloads  # noqa: E402
-from drivers.pymavlink_link import PymavlinkLink  # noqa: E402
-from pacnav_onboard.config.schema import SettingsError, from_mapping, render_toml  # noqa: E402
-from pacnav_onboard.config.settings import AutopilotSettings, OnboardConfig  # noqa: E402
-from pacnav_onboard.core.messages import DetectionFrame, Request, Scan  # noqa: E402
-from sim_bridge.scenario import reference_toml, scenario_from_mapping  # noqa: E402
+from drivers import payloads
+from drivers.pymavlink_link import PymavlinkLink
+from pacnav_onboard.config.schema import SettingsError, from_mapping, render_toml
+from pacnav_onboard.config.settings import AutopilotSettings, OnboardConfig
+from sim_bridge.faults.junk import (
+    mavlink_datagrams,
+    mutate,
+    valid_detections,
+    valid_request,
+    valid_scan,
+    valid_telemetry,
+)
+from sim_bridge.scenario import reference_toml, scenario_from_mapping
 
 AUTOPILOT = (1, 1)       # the system and component the link binds to in the MAVLink runs
 
 
-# -- byte mutations ----------------------------------------------------------------------------------
-
-
-def mutate(rng: random.Random, data: bytes) -> bytes:
-    """One random mutation of `data`."""
-    data = bytearray(data)
-    kind = rng.randrange(7)
-    if kind == 0 and data:                                  # flip bits
-        for _ in range(rng.randint(1, 4)):
-            data[rng.randrange(len(data))] ^= 1 << rng.randrange(8)
-    elif kind == 1 and data:                                # truncate
-        del data[rng.randrange(len(data)):]
-    elif kind == 2:                                         # extend
-        data += rng.randbytes(rng.randint(1, 64))
-    elif kind == 3 and len(data) >= 8:                      # a non-finite or huge number somewhere
-        offset = rng.randrange(len(data) - 7)
-        data[offset:offset + 8] = struct.pack("<d", rng.choice([math.nan, math.inf, -math.inf, 1e308, -1e308]))
-    elif kind == 4 and len(data) >= 4:                      # a random 32-bit count or length
-        offset = rng.randrange(len(data) - 3)
-        data[offset:offset + 4] = struct.pack("<I", rng.choice([0, 1, 255, 256, 4096, 4097, 2**31, 2**32 - 1]))
-    elif kind == 5 and data:                                # splice random bytes in
-        offset = rng.randrange(len(data))
-        data[offset:offset + rng.randint(1, 16)] = rng.randbytes(rng.randint(1, 16))
-    else:                                                   # nothing of it left
-        data = bytearray(rng.randbytes(rng.randint(0, 200)))
-    return bytes(data)
-
-
-def _valid_detections(rng: random.Random) -> bytes:
-    n = rng.randint(0, 12)
-    positions = np.array([[rng.uniform(-20, 20) for _ in range(3)] for _ in range(n)]).reshape(n, 3)
-    ids = np.array([rng.randint(-1, 20) for _ in range(n)], dtype=np.int64)
-    return payloads.encode_detections(DetectionFrame.isotropic(time.time(), positions, rng.uniform(0.01, 1.0), ids))
-
-
-def _valid_scan(rng: random.Random) -> bytes:
-    n = rng.randint(0, 360)
-    angles = np.linspace(-math.pi, math.pi, n, endpoint=False)
-    ranges = np.array([rng.choice([rng.uniform(0.1, 30.0), math.inf]) for _ in range(n)])
-    return payloads.encode_scan(Scan(time.time(), angles, ranges, 30.0))
-
-
-def _valid_request(rng: random.Random) -> bytes:
-    return payloads.encode_request(rng.choice(list(Request)))
-
-
-def _valid_telemetry(rng: random.Random) -> bytes:
-    return payloads.encode_telemetry(payloads.Telemetry(time.time(), "uav1", "navigating",
-                                                        (1.0, 2.0, 3.0), (0.0, 0.0, 0.0), 0.5))
-
-
-def payload_inputs(valid: Callable[[random.Random], bytes], rng: random.Random, n: int) -> Iterator[bytes]:
+def payload_inputs(valid: Callable[[random.Random, float], bytes], rng: random.Random, n: int) -> Iterator[bytes]:
     for _ in range(n):
-        yield mutate(rng, valid(rng)) if rng.random() < 0.9 else valid(rng)
+        yield mutate(rng, valid(rng, time.time())) if rng.random() < 0.9 else valid(rng, time.time())
 
 
 def decode_outcome(decoder: Callable[[bytes], object], data: bytes) -> str:
@@ -111,45 +62,11 @@ def decode_outcome(decoder: Callable[[bytes], object], data: bytes) -> str:
 # -- the link's inbound MAVLink path -------------------------------------------------------------------
 
 
-def _autopilot_messages(rng: random.Random) -> list:
-    return [
-        mavlink.MAVLink_heartbeat_message(2, 12, 1 | (128 if rng.random() < 0.5 else 0), rng.choice([4 << 16 | 3 << 24,
-                                                                                                       6 << 16]), 4, 3),
-        mavlink.MAVLink_local_position_ned_message(0, rng.uniform(-9, 9), rng.uniform(-9, 9), -2.0, 0.5, 0.0, 0.0),
-        mavlink.MAVLink_attitude_message(0, 0.0, 0.0, rng.uniform(-3, 3), 0.0, 0.0, 0.0),
-        mavlink.MAVLink_extended_sys_state_message(0, rng.randint(0, 4)),
-        mavlink.MAVLink_command_ack_message(rng.choice([176, 400, 22, 511]), rng.randint(0, 5), 0, 0, 1, 191),
-        mavlink.MAVLink_param_value_message(b"MIS_TAKEOFF_ALT", 2.0, 9, 1, 0),
-        mavlink.MAVLink_sys_status_message(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0),
-        mavlink.MAVLink_statustext_message(4, b"fuzz"),
-    ]
-
-
 def mavlink_inputs(rng: random.Random, n: int) -> Iterator[bytes]:
-    """Datagrams: random bytes, valid frames of the bound autopilot, of foreign systems and of other
-    components, frames with a wrong length byte, a corrupted CRC, cut short or concatenated."""
-    encoders = {key: mavlink.MAVLink(None, *key) for key in (AUTOPILOT, (7, 1), (1, 154), (255, 190))}
-    for _ in range(n):
-        source = rng.choice([AUTOPILOT] * 4 + [(7, 1), (1, 154), (255, 190)])
-        frame = bytearray(rng.choice(_autopilot_messages(rng)).pack(encoders[source]))
-        kind = rng.randrange(7)
-        if kind == 0:
-            yield rng.randbytes(rng.randint(0, 300))
-        elif kind == 1:                                     # as sent
-            yield bytes(frame)
-        elif kind == 2:                                     # a wrong payload length
-            frame[1] = rng.randrange(256)
-            yield bytes(frame)
-        elif kind == 3:                                     # a corrupted CRC
-            frame[-rng.randint(1, 2)] ^= 1 << rng.randrange(8)
-            yield bytes(frame)
-        elif kind == 4:                                     # cut short
-            yield bytes(frame[:rng.randrange(len(frame))])
-        elif kind == 5:                                     # several frames, junk between them
-            other = rng.choice(_autopilot_messages(rng)).pack(encoders[AUTOPILOT])
-            yield bytes(frame) + rng.randbytes(rng.randint(0, 8)) + bytes(other)
-        else:
-            yield mutate(rng, bytes(frame))
+    """Datagrams (`junk.mavlink_datagram`): random bytes, valid frames of the bound autopilot (4 in 7),
+    of foreign systems and of other components, frames with a wrong length byte, a corrupted CRC, cut
+    short or concatenated."""
+    return mavlink_datagrams(rng, n, [AUTOPILOT] * 4 + [(7, 1), (1, 154), (255, 190)])
 
 
 class LinkHarness:
@@ -267,10 +184,10 @@ def run_entry(name: str, inputs: Iterator, classify: Callable[[object], list[str
 async def fuzz_all(n: int, seed: int) -> tuple[dict[str, collections.Counter], list[str]]:
     counts: dict[str, collections.Counter] = {}
     crashes: list[str] = []
-    for name, valid, decoder in (("zenoh detections", _valid_detections, payloads.decode_detections),
-                                 ("zenoh scan", _valid_scan, payloads.decode_scan),
-                                 ("zenoh telemetry", _valid_telemetry, payloads.decode_telemetry),
-                                 ("operator request", _valid_request, payloads.decode_request)):
+    for name, valid, decoder in (("zenoh detections", valid_detections, payloads.decode_detections),
+                                 ("zenoh scan", valid_scan, payloads.decode_scan),
+                                 ("zenoh telemetry", valid_telemetry, payloads.decode_telemetry),
+                                 ("operator request", valid_request, payloads.decode_request)):
         rng = random.Random(f"{seed}/{name}")
         run_entry(name, payload_inputs(valid, rng, n), lambda d, f=decoder: decode_outcome(f, d), counts, crashes)
     async with link_harness() as harness:

@@ -183,7 +183,7 @@ async def _main(run: _Run) -> int:
         from .faults.session import FaultSession, setpoint_bound_s
 
         faults = FaultSession(run.faults, uavs, (run.base_config or OnboardConfig()).service.scan_timeout_s,
-                              setpoint_bound_s(emulators[0]))
+                              setpoint_bound_s(emulators[0]), ports.zenoh_endpoint)
         endpoints = faults.route(endpoints)
     config_paths = write_service_configs(scenario, world, ports, run.out, base=run.base_config, flavour=run.flavour,
                                          signing_key_files=key_files)

@@ -172,6 +172,7 @@ def test_the_fault_matrix_plans_are_valid_for_the_small_forest():
 
     plans = sorted((Path(__file__).resolve().parents[1] / "benchmarks" / "faults").glob("*.toml"))
     kinds = {f.kind for path in plans for f in load_plan(path, ["uav1", "uav2", "uav3", "uav4"]).faults}
-    assert len(plans) == 12
+    assert len(plans) == 15
     assert kinds == {"mavlink_loss", "mavlink_blackout", "sensor_stall", "sensor_delay", "sensor_burst",
-                     "sensor_clock_offset", "service_kill", "autopilot_reboot", "zenoh_restart", "cpu_starvation"}
+                     "sensor_clock_offset", "service_kill", "autopilot_reboot", "zenoh_restart", "cpu_starvation",
+                     "junk", "foreign_commands"}

@@ -13,6 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from drivers import payloads
+from sim_bridge.faults import junk
 
 _SPEC = importlib.util.spec_from_file_location("fuzz_inputs", Path(__file__).resolve().parents[1] / "benchmarks"
                                                / "fuzz_inputs.py")
@@ -20,10 +21,10 @@ fuzz = importlib.util.module_from_spec(_SPEC)
 _SPEC.loader.exec_module(fuzz)
 
 PAYLOAD_OUTCOMES = {"accepted", *(f"rejected:{reason}" for reason in payloads.REASONS)}
-DECODERS = {"detections": (fuzz._valid_detections, payloads.decode_detections),
-            "scan": (fuzz._valid_scan, payloads.decode_scan),
-            "telemetry": (fuzz._valid_telemetry, payloads.decode_telemetry),
-            "request": (fuzz._valid_request, payloads.decode_request)}
+DECODERS = {"detections": (junk.valid_detections, payloads.decode_detections),
+            "scan": (junk.valid_scan, payloads.decode_scan),
+            "telemetry": (junk.valid_telemetry, payloads.decode_telemetry),
+            "request": (junk.valid_request, payloads.decode_request)}
 FAST = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 #: generators seeded by hypothesis: each example is one seed, so a failing input replays exactly
 SEEDED = st.integers(0, 2**32 - 1).map(random.Random)
@@ -32,12 +33,12 @@ SEEDED = st.integers(0, 2**32 - 1).map(random.Random)
 def mutated(valid):
     """A valid input, or one to three mutations of it, drawn from hypothesis' seed."""
     return st.tuples(SEEDED, st.integers(0, 3)).map(
-        lambda pair: _mutate(pair[0], valid(pair[0]), pair[1]))
+        lambda pair: _mutate(pair[0], valid(pair[0], 1.7e9), pair[1]))
 
 
 def _mutate(rng, data, times):
     for _ in range(times):
-        data = fuzz.mutate(rng, data)
+        data = junk.mutate(rng, data)
     return data
 
 

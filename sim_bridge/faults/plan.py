@@ -52,6 +52,10 @@ KINDS: dict[str, dict[str, tuple[type | tuple[type, ...], Any, Any]]] = {
     "zenoh_restart": {"gap_s": ((int, float), 1.0, (0.0, 600.0))},
     "cpu_starvation": {"duration_s": ((int, float), None, (0.0, math.inf)),
                        "processes": (int, 4, (1, 64))},
+    "junk": {"duration_s": ((int, float), math.inf, (0.0, math.inf)),
+             "rate_hz": ((int, float), 50.0, (0.1, 1000.0))},
+    "foreign_commands": {"duration_s": ((int, float), math.inf, (0.0, math.inf)),
+                         "rate_hz": ((int, float), 5.0, (0.1, 1000.0))},
 }
 
 CLOCKS = ("episode", "world")

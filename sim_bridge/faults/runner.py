@@ -12,6 +12,7 @@ filter ask about (`active`, `impairment`); the process faults are actions `drive
 - `zenoh_restart`: the simulator's Zenoh session (every drone's sensor publisher and the rendezvous
   point) closes and reopens after `gap_s`.
 - `cpu_starvation`: `processes` busy processes at the services' priority for `duration_s`.
+- `junk`, `foreign_commands`: a `junk_sender.JunkSender` sends for `duration_s`.
 """
 
 from __future__ import annotations
@@ -22,14 +23,15 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
-from typing import Awaitable, Callable
 
 from .link import CLEAN, Impairment
 from .plan import Fault, FaultPlan
 from .reactions import ReactionMonitor, Sample
 
 LINK_KINDS = ("mavlink_loss", "mavlink_blackout")
+SENDER_KINDS = ("junk", "foreign_commands")
 POLL_S = 0.02
 
 
@@ -44,6 +46,7 @@ class Handles:
     respawn: Callable[[int, int], Awaitable[object]]     # (drone index, restart number) -> ServiceProcess
     samples: Callable[[], list[Sample]]
     flavour: object = None
+    sender: Callable[[Fault], object] | None = None    # a fault -> its JunkSender
 
 
 @dataclass
@@ -57,6 +60,7 @@ class FaultRunner:
     _started: set = field(default_factory=set)
     _ended: set = field(default_factory=set)
     _busy: list = field(default_factory=list)
+    senders: dict = field(default_factory=dict)          # fault index -> (JunkSender, its task)
 
     def start_s(self, fault: Fault) -> float | None:
         if fault.clock == "world":
@@ -100,6 +104,8 @@ class FaultRunner:
                 await asyncio.sleep(POLL_S)
         finally:
             self._stop_busy()
+            for _, task in self.senders.values():
+                task.cancel()
 
     async def _begin(self, fault: Fault, h: Handles) -> None:
         targets = fault.targets(self.uavs)
@@ -121,6 +127,9 @@ class FaultRunner:
                 emulator.boot_s = time.monotonic()   # the emulators' clock (EmulatorServer's)
         elif fault.kind == "zenoh_restart":
             h.hub.pause()
+        elif fault.kind in SENDER_KINDS:
+            sender = h.sender(fault)
+            self.senders[fault.index] = (sender, asyncio.create_task(sender.run(), name=f"faults:{fault.name}"))
         elif fault.kind == "cpu_starvation":
             for _ in range(fault.params["processes"]):
                 self._busy.append(subprocess.Popen([sys.executable, "-c", "while True: pass"],
@@ -138,6 +147,8 @@ class FaultRunner:
                 h.endpoints[i].silent = False
         elif fault.kind == "zenoh_restart":
             h.hub.resume()
+        elif fault.kind in SENDER_KINDS:
+            self.senders[fault.index][1].cancel()
         elif fault.kind == "cpu_starvation":
             self._stop_busy()
 
@@ -155,6 +166,11 @@ class FaultRunner:
             if reaction.fault.kind == "service_kill":
                 entry["killed"] = [{"uav": s.uav, "pid": s.pid, "exit_code": s.process.returncode}
                                    for s in self.killed if s.uav in {d["uav"] for d in entry["drones"]}]
+            if reaction.fault.index in self.senders:
+                sender, task = self.senders[reaction.fault.index]
+                entry.update(sender.report())
+                if task.done() and not task.cancelled() and task.exception() is not None:
+                    entry["notes"].append(f"sending failed: {task.exception()!r}")
             out.append(entry)
         for fault in self.plan.faults:
             if fault.index not in self._started:

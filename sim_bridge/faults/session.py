@@ -16,6 +16,7 @@ from drivers.sensor_source import Channel
 from sim_bridge.emulator import rules
 from sim_bridge.emulator.udp import EndpointConfig
 
+from .junk_sender import JunkSender, Ports, zenoh_tcp_address
 from .link import LossyProxy
 from .plan import FaultPlan
 from .reactions import ReactionMonitor, Sample
@@ -34,14 +35,17 @@ def _free_udp_block(count: int, host: str, rng: random.Random) -> int:
 
 
 class FaultSession:
-    def __init__(self, plan: FaultPlan, uavs: list[str], scan_bound_s: float, setpoint_bound_s: float) -> None:
-        self.plan, self.uavs = plan, uavs
+    def __init__(self, plan: FaultPlan, uavs: list[str], scan_bound_s: float, setpoint_bound_s: float,
+                 zenoh_endpoint: str = "tcp/127.0.0.1:7447") -> None:
+        self.plan, self.uavs, self.zenoh_endpoint = plan, uavs, zenoh_endpoint
         self.monitor = ReactionMonitor(uavs, scan_bound_s, setpoint_bound_s)
         self.runner = FaultRunner(plan, uavs, self.monitor)
         self.sensors = SensorFaults(plan.faults, uavs, self.runner.active)
         self.proxies: list[LossyProxy] = []
         self._proxy_base: int | None = None
         self._service_ports: list[int] = []
+        self._host = "127.0.0.1"
+        self._emulators: list = []
         self._t_s = 0.0
         self._stack = contextlib.AsyncExitStack()
 
@@ -51,11 +55,12 @@ class FaultSession:
 
     def route(self, endpoints: list[EndpointConfig]) -> list[EndpointConfig]:
         """The emulators' endpoints, sending to a proxy each instead of to their service."""
+        self._service_ports = [e.target[1] for e in endpoints]
+        self._host = endpoints[0].target[0]
         if not self.proxied:
             return endpoints
-        host = endpoints[0].target[0]
+        host = self._host
         self._proxy_base = _free_udp_block(len(endpoints), host, random.Random())
-        self._service_ports = [e.target[1] for e in endpoints]
         return [EndpointConfig(e.bind_host, e.bind_port, (host, self._proxy_base + k)) for k, e in enumerate(endpoints)]
 
     async def __aenter__(self) -> FaultSession:
@@ -105,7 +110,15 @@ class FaultSession:
         def clock() -> float:
             return time.monotonic() - sim.start_s
 
-        handles = Handles(services, endpoints, hub, respawn, lambda: self.samples(sim, sim.start_s + clock()))
+        self._emulators = sim.emulators
+        ports = Ports([(self._host, p) for p in self._service_ports],
+                      [(self._host, e.local_port) for e in endpoints], zenoh_tcp_address(self.zenoh_endpoint))
+
+        def sender(fault) -> JunkSender:
+            return JunkSender(fault, self.uavs, ports, hub, sim.emulators[0].flavour, self.plan.seed)
+
+        handles = Handles(services, endpoints, hub, respawn, lambda: self.samples(sim, sim.start_s + clock()),
+                          sender=sender)
         return asyncio.create_task(self.runner.drive(clock, handles), name="faults")
 
     def report(self) -> dict:
@@ -116,6 +129,7 @@ class FaultSession:
                                             zip(self.uavs, self.monitor.stale_setpoint_flight_s)},
                 "sensor_filter": dict(self.sensors.counts),
                 "mavlink_proxy": {u: p.counts() for u, p in zip(self.uavs, self.proxies)},
+                "autopilot_rejected": {u: dict(e.frames_rejected) for u, e in zip(self.uavs, self._emulators)},
                 "service_restarts": self.runner.restarts,
                 "events": self.runner.report()}
 
