@@ -2,7 +2,8 @@
 benchmarks/faults/ on the 4-drone small forest (90 s to arrive, as tests/test_sitl_e2e.py gives it) and
 prints one row per fault and affected drone: the reaction and its time, the time flown on stale input
 (against its bound plus one control tick), when it flew again, the swarm's outcome, collisions, and the
-dropped and rejected input counts. Each run's outputs stay in --out/<fault>/.
+dropped, sent (junk, foreign commands) and rejected (by the services, by the autopilots) input counts.
+The plans in SIGNED fly with --mavlink-signing. Each run's outputs stay in --out/<fault>/.
 
     .venv/bin/python benchmarks/fault_matrix.py [--faults NAME ...] [--out DIR] [--reuse]
 
@@ -27,6 +28,8 @@ PLANS = ROOT / "benchmarks" / "faults"
 SMALL = ROOT / "config" / "scenarios" / "small.toml"
 CONTROL_TICK_S = 0.05
 WORLD_TICK_S = 0.02
+#: plans flown with --mavlink-signing (the attack only signing answers)
+SIGNED = {"foreign_commands"}
 
 
 def scenario(tmp: Path) -> Path:
@@ -42,7 +45,8 @@ def fly(name: str, out: Path, scenario_path: Path) -> dict:
     started = time.monotonic()
     for _ in range(3):   # another SITL on the machine may take the Zenoh port between the check and the bind
         proc = subprocess.run([sys.executable, "-m", "sim_bridge.cli", "sitl", "--scenario", str(scenario_path),
-                               "--spawn", "--out", str(run_dir), "--faults", str(PLANS / f"{name}.toml")], cwd=ROOT,
+                               "--spawn", "--out", str(run_dir), "--faults", str(PLANS / f"{name}.toml"),
+                               *(["--mavlink-signing"] if name in SIGNED else [])], cwd=ROOT,
                               capture_output=True, text=True, timeout=900)
         (run_dir / "stdout.txt").write_text(proc.stdout + proc.stderr)
         if "Address already in use" not in proc.stderr:
@@ -69,7 +73,13 @@ def rows(name: str, run_dir: Path) -> list[dict]:
     collisions = metrics["collisions"]["uav_uav"] + metrics["collisions"]["uav_tree"]
     proxy_dropped = sum(c.get("dropped_loss", 0) + c.get("dropped_blackout", 0)
                         for p in faults["mavlink_proxy"].values() for c in p.values())
-    common = {"fault": name, "outcome": outcome, "collisions": collisions, "exit_ok": sitl["ok"],
+    sent = {}   # drone -> inputs the junk and foreign-command senders sent it
+    for event in faults["events"]:
+        for uav, counts in event.get("sent", {}).items():
+            sent[uav] = sent.get(uav, 0) + sum(counts.values())
+    autopilot_rejected = {u: sum(c.values()) for u, c in faults.get("autopilot_rejected", {}).items()}
+    common = {"fault": name + (" (signed)" if name in SIGNED else ""), "outcome": outcome,
+              "junk_sent": sum(sent.values()), "autopilot_rejected": sum(autopilot_rejected.values()), "collisions": collisions, "exit_ok": sitl["ok"],
               "behind_s": sitl["world_loop"]["truncated_s"],
               "dropped": proxy_dropped + sum(faults["sensor_filter"].get(k, 0) for k in faults["sensor_filter"]
                                              if k.endswith("stalled"))
@@ -87,9 +97,12 @@ def rows(name: str, run_dir: Path) -> list[dict]:
                         "bounds": ""})
         for d in event.get("drones", []):
             uav = d["uav"]
-            if event["kind"] == "mavlink_loss":   # lasts the whole run: the reaction is how often the link broke
+            if event["kind"] in ("mavlink_loss", "junk"):   # the whole run: the reaction is how often the link broke
                 d = {**d, "stopped_by": f"{_link_losses(run_dir, uav)} link losses", "time_to_stop_s": None,
                      "resumed_after_s": None}
+            elif event["kind"] == "foreign_commands":   # the whole episode: what the autopilot refused of it
+                d = {**d, "stopped_by": f"refused {autopilot_rejected.get(uav, 0)} of {sent.get(uav, 0)}",
+                     "time_to_stop_s": None, "resumed_after_s": None}
             stale = max(faults["stale_scan_flight_s"][uav], faults["stale_setpoint_flight_s"][uav])
             out.append({**common, "uav": uav, "stopped_by": d.get("stopped_by"),
                         "time_to_stop_s": d.get("time_to_stop_s"), "resumed_after_s": d.get("resumed_after_s"),
@@ -106,15 +119,15 @@ def _fmt(value, spec: str = ".2f") -> str:
 
 def table(all_rows: list[dict]) -> str:
     lines = ["| fault | drone | reaction | time to stop | stale flight (scan / setpoints) | within bound | "
-             "flew again after | swarm outcome | collisions | dropped | rejected | speed-capped ticks | "
-             "world behind | exits |",
-             "|---|---|---|---:|---:|---|---:|---|---:|---:|---:|---:|---:|---|"]
+             "flew again after | swarm outcome | collisions | dropped | junk sent | rejected (service / autopilot) | "
+             "speed-capped ticks | world behind | exits |",
+             "|---|---|---|---:|---:|---|---:|---|---:|---:|---:|---:|---:|---:|---|"]
     for r in all_rows:
         lines.append(
             f"| {r['fault']} | {r['uav']} | {r['stopped_by'] or '-'} | {_fmt(r['time_to_stop_s'])} s | "
             f"{r['stale_scan_s']:.2f} / {r['stale_setpoint_s']:.2f} s | {'yes' if r['within_bound'] else 'NO'} | "
             f"{_fmt(r['resumed_after_s'], '.1f')} s | {r['outcome']} | {r['collisions']} | {r['dropped']} | "
-            f"{r['rejected']} | {r['limited']} | {r['behind_s']:.1f} s | {'clean' if r['exit_ok'] else 'PROBLEM'} |")
+            f"{r['junk_sent']} | {r['rejected']} / {r['autopilot_rejected']} | {r['limited']} | {r['behind_s']:.1f} s | {'clean' if r['exit_ok'] else 'PROBLEM'} |")
     return "\n".join(lines)
 
 

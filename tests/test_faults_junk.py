@@ -2,6 +2,8 @@
 generators (sim_bridge/faults/junk.py: seeded, never in the swarm's name, sensor payloads the decoders
 reject) and what an emulated autopilot makes of foreign commands with and without signing."""
 
+import asyncio
+import contextlib
 import math
 import random
 
@@ -13,7 +15,8 @@ from drivers.autopilot import Flavour, Mode
 from pacnav_onboard.config.schema import SettingsError
 from sim_bridge.emulator.udp import VehicleEndpoint
 from sim_bridge.faults import junk
-from sim_bridge.faults.junk_sender import zenoh_tcp_address
+from pacnav_onboard.config.settings import ZenohSettings
+from sim_bridge.faults.junk_sender import JunkSender, Ports, zenoh_tcp_address
 from sim_bridge.faults.plan import parse_plan
 
 from tests.test_vehicle_emulator import airborne
@@ -106,3 +109,73 @@ def test_a_vehicle_that_requires_signing_refuses_and_counts_them():
 
 def test_the_zenoh_listener_address_is_read_from_its_endpoint():
     assert zenoh_tcp_address("tcp/127.0.0.1:7447") == ("127.0.0.1", 7447)
+
+
+class _Hub:
+    """What the sender needs of the simulator's Zenoh session: its settings, is_open and put."""
+
+    settings = ZenohSettings(key_prefix="pacnav")
+    is_open = True
+
+    def __init__(self) -> None:
+        self.puts: list[tuple[str, bytes]] = []
+
+    def put(self, key: str, payload: bytes) -> None:
+        self.puts.append((key, payload))
+
+
+class _Inbox(asyncio.DatagramProtocol):
+    def __init__(self) -> None:
+        self.datagrams: list[bytes] = []
+
+    def datagram_received(self, data, addr) -> None:
+        self.datagrams.append(data)
+
+
+@pytest.mark.timeout(30)
+def test_the_sender_reaches_every_port_of_its_drones_and_counts_what_it_sent():
+    async def main():
+        loop = asyncio.get_running_loop()
+        inboxes, addresses = [], []
+        for _ in range(2):   # drone uav2's service and autopilot
+            transport, inbox = await loop.create_datagram_endpoint(_Inbox, local_addr=("127.0.0.1", 0))
+            inboxes.append((transport, inbox))
+            addresses.append(transport.get_extra_info("sockname")[:2])
+        received = []
+
+        async def on_connection(reader, writer):
+            received.append(await reader.read())
+            writer.close()
+
+        server = await asyncio.start_server(on_connection, "127.0.0.1", 0)
+        fault = parse_plan({"fault": [{"kind": "junk", "uav": "uav2", "at_s": 0.0, "rate_hz": 200}]},
+                           ["uav1", "uav2"]).faults[0]
+        unused = ("127.0.0.1", 9)
+        ports = Ports([unused, addresses[0]], [unused, addresses[1]], server.sockets[0].getsockname()[:2])
+        hub = _Hub()
+        sender = JunkSender(fault, ["uav1", "uav2"], ports, hub, Flavour.PX4, seed=3)
+        task = asyncio.create_task(sender.run())
+        while len(received) < 5 or any(len(inbox.datagrams) < 5 for _, inbox in inboxes):
+            await asyncio.sleep(0.01)
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        report = sender.report()
+        counts = report["sent"]["uav2"]
+        while (len(inboxes[0][1].datagrams) < counts["service_udp"]
+               or len(inboxes[1][1].datagrams) < counts["autopilot_udp"]):
+            await asyncio.sleep(0.01)   # the last datagrams sent are still on their way
+        server.close()
+        for transport, _ in inboxes:
+            transport.close()
+        assert list(report["sent"]) == ["uav2"]   # only the targeted drone
+        assert counts["service_udp"] == len(inboxes[0][1].datagrams)
+        assert counts["autopilot_udp"] == len(inboxes[1][1].datagrams)
+        assert counts["zenoh_detections"] == counts["zenoh_scan"] == counts["service_udp"]
+        assert {key for key, _ in hub.puts} == {"pacnav/uav2/detections", "pacnav/uav2/scan"}
+        assert all(isinstance((payloads.decode_scan if key.endswith("scan") else payloads.decode_detections)(data),
+                              payloads.Reject) for key, data in hub.puts)
+        assert report["zenoh_tcp"]["connections"] >= len(received) >= 5
+        assert sum(map(len, received)) <= report["zenoh_tcp"]["bytes"]
+
+    asyncio.run(main())
