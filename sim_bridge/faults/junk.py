@@ -121,8 +121,10 @@ class Encoders(dict):
 
 def mavlink_datagram(rng: random.Random, sources: Sequence[tuple[int, int]], encoders: Encoders) -> bytes:
     """One datagram: random bytes, a valid frame from one of `sources` (system, component), a frame with a
-    wrong length byte or a corrupted CRC, one cut short, two concatenated with junk between, or a mutation."""
-    frame = bytearray(rng.choice(autopilot_messages(rng)).pack(encoders[rng.choice(sources)]))
+    wrong length byte or a corrupted CRC, one cut short, two concatenated with junk between (the second
+    from `sources[0]`), or a mutation."""
+    source = rng.choice(sources)
+    frame = bytearray(rng.choice(autopilot_messages(rng)).pack(encoders[source]))
     kind = rng.randrange(7)
     if kind == 0:
         return rng.randbytes(rng.randint(0, 300))
@@ -137,7 +139,7 @@ def mavlink_datagram(rng: random.Random, sources: Sequence[tuple[int, int]], enc
     if kind == 4:                                           # cut short
         return bytes(frame[:rng.randrange(len(frame))])
     if kind == 5:                                           # several frames, junk between them
-        other = rng.choice(autopilot_messages(rng)).pack(encoders[rng.choice(sources)])
+        other = rng.choice(autopilot_messages(rng)).pack(encoders[sources[0]])
         return bytes(frame) + rng.randbytes(rng.randint(0, 8)) + bytes(other)
     return mutate(rng, bytes(frame))
 
