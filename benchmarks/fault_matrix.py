@@ -8,7 +8,8 @@ The plans in SIGNED fly with --mavlink-signing. Each run's outputs stay in --out
     .venv/bin/python benchmarks/fault_matrix.py [--faults NAME ...] [--out DIR] [--reuse]
 
 The done-when of docs/faults.md: in every fault each affected drone flies on stale input no longer than
-one control tick (1 / planner.rate_hz) after the staleness threshold, with 0 collisions. The reaction is
+one control tick (1 / planner.rate_hz) after the staleness threshold, each time its input goes stale
+(the longest uninterrupted stretch; the sum over the run is shown too), with 0 collisions. The reaction is
 measured at the vehicle at the world loop's rate (50 Hz), so one world tick (0.02 s) of resolution is
 added to the bound.
 """
@@ -93,7 +94,8 @@ def rows(name: str, run_dir: Path) -> list[dict]:
     for event in events:
         if event.get("started_at_world_s") is None and "drones" not in event:   # the episode never got there
             out.append({**common, "uav": event["uav"], "stopped_by": "fault never started", "time_to_stop_s": None,
-                        "resumed_after_s": None, "stale_scan_s": 0.0, "stale_setpoint_s": 0.0, "within_bound": True,
+                        "resumed_after_s": None, "stale_scan_s": 0.0, "stale_setpoint_s": 0.0,
+                        "longest_stale_scan_s": 0.0, "longest_stale_setpoint_s": 0.0, "within_bound": True,
                         "bounds": ""})
         for d in event.get("drones", []):
             uav = d["uav"]
@@ -103,11 +105,15 @@ def rows(name: str, run_dir: Path) -> list[dict]:
             elif event["kind"] == "foreign_commands":   # the whole episode: what the autopilot refused of it
                 d = {**d, "stopped_by": f"refused {autopilot_rejected.get(uav, 0)} of {sent.get(uav, 0)}",
                      "time_to_stop_s": None, "resumed_after_s": None}
-            stale = max(faults["stale_scan_flight_s"][uav], faults["stale_setpoint_flight_s"][uav])
+            # the bound is on each uninterrupted stretch (runs before the stretches were kept: the sum)
+            longest = [faults.get(f"longest_{key}", faults[key])[uav]
+                       for key in ("stale_scan_flight_s", "stale_setpoint_flight_s")]
+            stale = max(longest)
             out.append({**common, "uav": uav, "stopped_by": d.get("stopped_by"),
                         "time_to_stop_s": d.get("time_to_stop_s"), "resumed_after_s": d.get("resumed_after_s"),
                         "stale_scan_s": faults["stale_scan_flight_s"][uav],
                         "stale_setpoint_s": faults["stale_setpoint_flight_s"][uav],
+                        "longest_stale_scan_s": longest[0], "longest_stale_setpoint_s": longest[1],
                         "within_bound": stale <= CONTROL_TICK_S + WORLD_TICK_S + 1e-9,
                         "bounds": f"scan {scan_bound:g} s, setpoints {setpoint_bound:g} s"})
     return out
@@ -118,14 +124,15 @@ def _fmt(value, spec: str = ".2f") -> str:
 
 
 def table(all_rows: list[dict]) -> str:
-    lines = ["| fault | drone | reaction | time to stop | stale flight (scan / setpoints) | within bound | "
+    lines = ["| fault | drone | reaction | time to stop | stale flight, longest (all): scan / setpoints | within bound | "
              "flew again after | swarm outcome | collisions | dropped | junk sent | rejected (service / autopilot) | "
              "speed-capped ticks | world behind | exits |",
              "|---|---|---|---:|---:|---|---:|---|---:|---:|---:|---:|---:|---:|---|"]
     for r in all_rows:
         lines.append(
             f"| {r['fault']} | {r['uav']} | {r['stopped_by'] or '-'} | {_fmt(r['time_to_stop_s'])} s | "
-            f"{r['stale_scan_s']:.2f} / {r['stale_setpoint_s']:.2f} s | {'yes' if r['within_bound'] else 'NO'} | "
+            f"{r['longest_stale_scan_s']:.2f} ({r['stale_scan_s']:.2f}) / {r['longest_stale_setpoint_s']:.2f} "
+            f"({r['stale_setpoint_s']:.2f}) s | {'yes' if r['within_bound'] else 'NO'} | "
             f"{_fmt(r['resumed_after_s'], '.1f')} s | {r['outcome']} | {r['collisions']} | {r['dropped']} | "
             f"{r['junk_sent']} | {r['rejected']} / {r['autopilot_rejected']} | {r['limited']} | {r['behind_s']:.1f} s | {'clean' if r['exit_ok'] else 'PROBLEM'} |")
     return "\n".join(lines)

@@ -138,6 +138,19 @@ def test_the_monitor_times_the_stop_and_sums_flight_on_stale_input():
     assert drone.speed_at_start_m_s == 1.0
 
 
+def test_the_longest_stretch_of_stale_flight_is_kept_beside_the_sum():
+    monitor = ReactionMonitor(["uav1"], scan_bound_s=0.5, setpoint_bound_s=1.0)
+    monitor.observe(0.0, [_sample(1.0)])
+    for k in range(1, 100):   # bursts: the scan goes stale each second, the drone flies on 2 or 3 ticks
+        t = k * 0.02
+        age = t % 1.0 + 0.005
+        limit = 0.565 if t < 1.0 else 0.545
+        monitor.observe(t, [_sample(1.0 if age < limit - 1e-9 else 0.0, scan_age=age)])
+    assert monitor.stale_scan_flight_s[0] == pytest.approx(0.06 + 0.04)
+    assert monitor.longest_stale_scan_flight_s[0] == pytest.approx(0.06)
+    assert monitor.longest_stale_setpoint_flight_s[0] == 0.0
+
+
 def test_the_autopilots_hold_counts_as_a_stop_and_an_old_setpoint_as_stale():
     monitor = ReactionMonitor(["uav1"], scan_bound_s=0.5, setpoint_bound_s=1.0)
     kill = Fault(0, "service_kill", "uav1", 0.0, "world", {"restart_after_s": 1.0})

@@ -7,7 +7,7 @@ A drone *flies* when its autopilot is in the companion-controlled mode, armed, a
 capture time of the newest scan published to it; bound `service.scan_timeout_s`) and the setpoint
 stream at the autopilot (age = now - last setpoint received; bound: the autopilot's offboard-loss time,
 PX4 `COM_OF_LOSS_T`). *Time flown on stale input* sums the ticks a drone flew while an input was older
-than its bound; the service should stop within one control tick of the scan bound, the autopilot at
+than its bound (and its longest uninterrupted stretch is kept); the service should stop within one control tick of the scan bound, the autopilot at
 its own.
 
 For each fault and affected drone: the *time to zero velocity or hold* is the first sample at or after
@@ -88,6 +88,11 @@ class ReactionMonitor:
         self.scan_bound_s, self.setpoint_bound_s, self.settle_s = scan_bound_s, setpoint_bound_s, settle_s
         self.stale_scan_flight_s = [0.0] * len(uavs)
         self.stale_setpoint_flight_s = [0.0] * len(uavs)
+        # the longest uninterrupted stretch of it: what the bound is about, as input may go stale and
+        # fresh again many times in a run (bursts), each time stopping the drone within its bound
+        self.longest_stale_scan_flight_s = [0.0] * len(uavs)
+        self.longest_stale_setpoint_flight_s = [0.0] * len(uavs)
+        self._stretch_s = [[0.0, 0.0] for _ in uavs]   # current stretch per drone: scan, setpoints
         self.reactions: list[FaultReaction] = []
         self._open: list[FaultReaction] = []
         self._last_t_s: float | None = None
@@ -110,10 +115,17 @@ class ReactionMonitor:
         dt_s = 0.0 if self._last_t_s is None else t_s - self._last_t_s
         self._last_t_s = t_s
         for i, s in enumerate(samples):
-            if s.flying and s.scan_age_s > self.scan_bound_s:
+            stale_scan = s.flying and s.scan_age_s > self.scan_bound_s
+            stale_setpoint = s.flying and s.setpoint_age_s > self.setpoint_bound_s
+            if stale_scan:
                 self.stale_scan_flight_s[i] += dt_s
-            if s.flying and s.setpoint_age_s > self.setpoint_bound_s:
+            if stale_setpoint:
                 self.stale_setpoint_flight_s[i] += dt_s
+            stretch = self._stretch_s[i]
+            stretch[0] = stretch[0] + dt_s if stale_scan else 0.0
+            stretch[1] = stretch[1] + dt_s if stale_setpoint else 0.0
+            self.longest_stale_scan_flight_s[i] = max(self.longest_stale_scan_flight_s[i], stretch[0])
+            self.longest_stale_setpoint_flight_s[i] = max(self.longest_stale_setpoint_flight_s[i], stretch[1])
         still_open = []
         for reaction in self._open:
             for i, drone in reaction.drones.items():

@@ -127,6 +127,10 @@ class FaultSession:
                 "stale_scan_flight_s": {u: round(v, 3) for u, v in zip(self.uavs, self.monitor.stale_scan_flight_s)},
                 "stale_setpoint_flight_s": {u: round(v, 3) for u, v in
                                             zip(self.uavs, self.monitor.stale_setpoint_flight_s)},
+                "longest_stale_scan_flight_s": {u: round(v, 3) for u, v in
+                                                zip(self.uavs, self.monitor.longest_stale_scan_flight_s)},
+                "longest_stale_setpoint_flight_s": {u: round(v, 3) for u, v in
+                                                    zip(self.uavs, self.monitor.longest_stale_setpoint_flight_s)},
                 "sensor_filter": dict(self.sensors.counts),
                 "mavlink_proxy": {u: p.counts() for u, p in zip(self.uavs, self.proxies)},
                 "autopilot_rejected": {u: dict(e.frames_rejected) for u, e in zip(self.uavs, self._emulators)},
