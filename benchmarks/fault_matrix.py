@@ -1,8 +1,9 @@
 """The fault matrix: the full stack (`pacnav-sim sitl --spawn --faults`) flies each fault plan of
 benchmarks/faults/ on the 4-drone small forest (90 s to arrive, as tests/test_sitl_e2e.py gives it) and
 prints one row per fault and affected drone: the reaction and its time, the time flown on stale input
-(against its bound plus one control tick), when it flew again, the swarm's outcome, collisions, and the
-dropped, sent (junk, foreign commands) and rejected (by the services, by the autopilots) input counts.
+(against its bound plus one control tick), when it flew again, the swarm's outcome, collisions, the
+dropped input count of the run, and the drone's inputs sent (junk, foreign commands) and rejected (by
+its service, by its autopilot).
 The plans in SIGNED fly with --mavlink-signing. Each run's outputs stay in --out/<fault>/.
 
     .venv/bin/python benchmarks/fault_matrix.py [--faults NAME ...] [--out DIR] [--reuse]
@@ -79,16 +80,18 @@ def rows(name: str, run_dir: Path) -> list[dict]:
         for uav, counts in event.get("sent", {}).items():
             sent[uav] = sent.get(uav, 0) + sum(counts.values())
     autopilot_rejected = {u: sum(c.values()) for u, c in faults.get("autopilot_rejected", {}).items()}
+    rejected = {u: _sum(c, ("rejected.", "tracker.rejected.", "autopilot.packets_rejected"))
+                for u, c in counters.items()}
     common = {"fault": name + (" (signed)" if name in SIGNED else ""), "outcome": outcome,
-              "junk_sent": sum(sent.values()), "autopilot_rejected": sum(autopilot_rejected.values()), "collisions": collisions, "exit_ok": sitl["ok"],
-              "behind_s": sitl["world_loop"]["truncated_s"],
+              "collisions": collisions, "exit_ok": sitl["ok"], "behind_s": sitl["world_loop"]["truncated_s"],
               "dropped": proxy_dropped + sum(faults["sensor_filter"].get(k, 0) for k in faults["sensor_filter"]
                                              if k.endswith("stalled"))
               + sum(_sum(c, ("detections.dropped",)) for c in counters.values()),
-              "rejected": sum(_sum(c, ("rejected.", "tracker.rejected.", "autopilot.packets_rejected"))
-                              for c in counters.values()),
+              "junk_sent": sum(sent.values()), "rejected": sum(rejected.values()),
+              "autopilot_rejected": sum(autopilot_rejected.values()),
               "limited": sum(c.get("overload.limited_ticks", 0) for c in counters.values())}
     out = []
+    whole_run = set()   # drones with a row for a fault that lasts the whole run (one row each)
     scan_bound, setpoint_bound = faults["scan_bound_s"], faults["setpoint_bound_s"]
     events = faults["events"] or [{"drones": [{"uav": u} for u in faults["stale_scan_flight_s"]], "kind": "none"}]
     for event in events:
@@ -100,6 +103,9 @@ def rows(name: str, run_dir: Path) -> list[dict]:
         for d in event.get("drones", []):
             uav = d["uav"]
             if event["kind"] in ("mavlink_loss", "junk"):   # the whole run: the reaction is how often the link broke
+                if uav in whole_run:
+                    continue
+                whole_run.add(uav)
                 d = {**d, "stopped_by": f"{_link_losses(run_dir, uav)} link losses", "time_to_stop_s": None,
                      "resumed_after_s": None}
             elif event["kind"] == "foreign_commands":   # the whole episode: what the autopilot refused of it
@@ -109,7 +115,9 @@ def rows(name: str, run_dir: Path) -> list[dict]:
             longest = [faults.get(f"longest_{key}", faults[key])[uav]
                        for key in ("stale_scan_flight_s", "stale_setpoint_flight_s")]
             stale = max(longest)
-            out.append({**common, "uav": uav, "stopped_by": d.get("stopped_by"),
+            out.append({**common, "junk_sent": sent.get(uav, 0), "rejected": rejected.get(uav, 0),
+                        "autopilot_rejected": autopilot_rejected.get(uav, 0), "uav": uav,
+                        "stopped_by": d.get("stopped_by"),
                         "time_to_stop_s": d.get("time_to_stop_s"), "resumed_after_s": d.get("resumed_after_s"),
                         "stale_scan_s": faults["stale_scan_flight_s"][uav],
                         "stale_setpoint_s": faults["stale_setpoint_flight_s"][uav],
@@ -125,7 +133,7 @@ def _fmt(value, spec: str = ".2f") -> str:
 
 def table(all_rows: list[dict]) -> str:
     lines = ["| fault | drone | reaction | time to stop | stale flight, longest (all): scan / setpoints | within bound | "
-             "flew again after | swarm outcome | collisions | dropped | junk sent | rejected (service / autopilot) | "
+             "flew again after | swarm outcome | collisions | dropped | sent to the drone | rejected (service / autopilot) | "
              "speed-capped ticks | world behind | exits |",
              "|---|---|---|---:|---:|---|---:|---|---:|---:|---:|---:|---:|---:|---|"]
     for r in all_rows:
