@@ -47,7 +47,7 @@ def fly(name: str, out: Path, scenario_path: Path) -> dict:
     started = time.monotonic()
     for _ in range(3):   # another SITL on the machine may take the Zenoh port between the check and the bind
         proc = subprocess.run([sys.executable, "-m", "sim_bridge.cli", "sitl", "--scenario", str(scenario_path),
-                               "--spawn", "--out", str(run_dir), "--faults", str(PLANS / f"{name}.toml"),
+                               "--spawn", "--out", str(run_dir), "--force", "--faults", str(PLANS / f"{name}.toml"),
                                *(["--mavlink-signing"] if name in SIGNED else [])], cwd=ROOT,
                               capture_output=True, text=True, timeout=900)
         (run_dir / "stdout.txt").write_text(proc.stdout + proc.stderr)
