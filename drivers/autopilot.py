@@ -89,3 +89,8 @@ class AutopilotLink(Protocol):
 class AutopilotCommandError(RuntimeError):
     """A command the autopilot refused, did not acknowledge, or that cannot be sent in the link's
     current state (link down, no fresh state, no setpoint stream); the message says which."""
+
+
+class CommandUnanswered(AutopilotCommandError):
+    """No acknowledgement after every try. Unlike a refusal, the autopilot may have acted on it: on a
+    lossy or overloaded link the answer can be lost or arrive after the last wait."""

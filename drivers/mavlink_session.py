@@ -198,6 +198,7 @@ class AutopilotSession:
         self._state_fresh = False
         self._expected: frozenset[Mode] | None = None
         self._pending: tuple[frozenset[Mode], float] | None = None
+        self._requested: frozenset[Mode] | None = None     # the modes of the latest request
         self._external = False
         self._stream_start_s = -math.inf
         self._last_setpoint_s = -math.inf
@@ -393,6 +394,7 @@ class AutopilotSession:
         command itself call this; the command builders below call it for theirs)."""
         self._external = False
         self._left_offboard_gap_s = None
+        self._requested = modes
         self._pending = (modes, now_s + self._mode_grace_s)
 
     def mode_command(self, mode: Mode, now_s: float) -> CommandLong:
@@ -428,3 +430,10 @@ class AutopilotSession:
     def command_failed(self) -> None:
         """A mode-affecting command was refused: its mode never becomes ours."""
         self._pending = None
+
+    def command_unanswered(self, now_s: float) -> None:
+        """A mode-affecting command went unacknowledged after every try (`now_s`: when the link gave
+        up): the autopilot may have acted on it all the same, so its modes stay ours if they show up
+        within the grace period from now, rather than being taken for someone else's change."""
+        if self._requested is not None:
+            self._pending = (self._requested, now_s + self._mode_grace_s)

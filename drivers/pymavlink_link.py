@@ -29,7 +29,7 @@ from pacnav_onboard.config.settings import AutopilotSettings
 
 from pacnav_onboard.config.endpoints import SERIAL_BAUDS, Endpoint, parse_connection
 
-from .autopilot import AutopilotCommandError, AutopilotStatus, Mode
+from .autopilot import AutopilotCommandError, AutopilotStatus, CommandUnanswered, Mode
 from .mavlink_session import (
     AttitudeNed,
     AutopilotSession,
@@ -404,7 +404,7 @@ class PymavlinkLink:
             if result != MavResult.ACCEPTED:
                 raise AutopilotCommandError(f"{name} refused: {_name(MavResult, result)}")
             return
-        raise AutopilotCommandError(f"{name}: no acknowledgement after {self._command_retries} tries")
+        raise CommandUnanswered(f"{name}: no acknowledgement after {self._command_retries} tries")
 
     async def _set_param(self, param: ParamSet) -> None:
         for attempt in range(self._command_retries):
@@ -418,7 +418,7 @@ class PymavlinkLink:
             if not math.isclose(value, param.value, rel_tol=1e-6, abs_tol=1e-6):
                 raise AutopilotCommandError(f"{param.name} stayed {value} instead of {param.value}")
             return
-        raise AutopilotCommandError(f"{param.name}: no PARAM_VALUE after {self._command_retries} tries")
+        raise CommandUnanswered(f"{param.name}: no PARAM_VALUE after {self._command_retries} tries")
 
     async def _mode(self, mode: Mode, timeout_s: float = 3.0) -> None:
         """Ask for `mode` and wait until the heartbeat shows it; in it already, only claim it."""
@@ -428,6 +428,9 @@ class PymavlinkLink:
         try:
             await self._command(self._session.mode_command(mode, self._clock()))
             await self._until(lambda s: s.mode is mode, timeout_s, f"mode {mode.value} not reached")
+        except CommandUnanswered:
+            self._session.command_unanswered(self._clock())
+            raise
         except AutopilotCommandError:
             self._session.command_failed()
             raise
@@ -457,6 +460,9 @@ class PymavlinkLink:
             await self._set_param(param)
         try:
             await self._command(self._session.takeoff_command(altitude_m, self._clock()))
+        except CommandUnanswered:
+            self._session.command_unanswered(self._clock())
+            raise
         except AutopilotCommandError:
             self._session.command_failed()
             raise
