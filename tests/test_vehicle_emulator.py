@@ -467,3 +467,27 @@ def test_sitl_runs_one_vehicle_per_drone_until_interrupted(tmp_path):
             process.kill()
         for receiver in receivers:
             receiver.close()
+
+
+def test_the_udp_endpoint_reads_every_waiting_datagram_at_each_wake_up():
+    """A world tick longer than its period leaves the loop one wake-up per tick: the datagrams that
+    queued meanwhile (the services' 20 Hz setpoints) are all read then, not one per tick."""
+    import asyncio
+
+    from sim_bridge.emulator.udp import EmulatorServer
+
+    async def scenario():
+        emulator = VehicleEmulator(1, Flavour.PX4, now_s=time.monotonic())
+        port = free_udp_port()
+        async with EmulatorServer([emulator], [EndpointConfig("127.0.0.1", port, None)]):
+            client = mavlink.MAVLink(None, 1, 191)
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sender:
+                for _ in range(40):   # sent while the loop is busy with this coroutine
+                    frame = mavlink.MAVLink_set_position_target_local_ned_message(
+                        0, 1, 1, 1, VELOCITY_YAW, 0, 0, 0, 0.5, 0, 0, 0, 0, 0, 0, 0).pack(client)
+                    sender.sendto(frame, ("127.0.0.1", port))
+                await asyncio.sleep(0)   # one wake-up for the endpoint (this task runs first in it)
+                await asyncio.sleep(0)
+                return emulator.setpoints_received
+
+    assert asyncio.run(scenario()) == 40

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import socket
 import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -13,6 +14,8 @@ from typing import Callable, Sequence
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .vehicle import VehicleEmulator
+
+MAX_DATAGRAM = 65535
 
 
 @dataclass(frozen=True)
@@ -36,8 +39,9 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
     what comes in is only counted by message type (`received_while_silent`)."""
 
     def __init__(self, emulator: VehicleEmulator, target: tuple[str, int] | None, clock: Callable[[], float],
-                 peer_timeout_s: float = 10.0) -> None:
+                 peer_timeout_s: float = 10.0, sock: socket.socket | None = None) -> None:
         self.emulator = emulator
+        self._sock = sock      # the non-blocking socket under the transport, drained on each wake-up
         self.target = target
         self._clock = clock
         self._peer_timeout_s = peer_timeout_s
@@ -68,6 +72,22 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
         pass   # ICMP port-unreachable while nobody listens on the target yet: normal for UDP
 
     def datagram_received(self, data: bytes, addr) -> None:
+        self._receive(data, addr)
+        # asyncio reads one datagram per wake-up of the loop. When a world tick keeps the loop busy
+        # longer than its period, only one datagram per vehicle is read between ticks: the services'
+        # setpoints (20 Hz) would queue up in the socket and the autopilot would fly commands seconds
+        # old while they look fresh. Everything that waits is read now.
+        while self._sock is not None:
+            try:
+                data, addr = self._sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                self.error_received(exc)
+                return
+            self._receive(data, addr)
+
+    def _receive(self, data: bytes, addr) -> None:
         self.emulator.configure_parser(self._parser)
         try:
             messages = self._parser.parse_buffer(data) or []
@@ -118,9 +138,15 @@ class EmulatorServer:
         loop = asyncio.get_running_loop()
         try:
             for emulator, config in zip(self.emulators, self._configs):
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                try:
+                    sock.setblocking(False)
+                    sock.bind((config.bind_host, config.bind_port))
+                except BaseException:
+                    sock.close()
+                    raise
                 _, endpoint = await loop.create_datagram_endpoint(
-                    lambda e=emulator, c=config: VehicleEndpoint(e, c.target, self._clock),
-                    local_addr=(config.bind_host, config.bind_port))
+                    lambda e=emulator, c=config, s=sock: VehicleEndpoint(e, c.target, self._clock, sock=s), sock=sock)
                 self.endpoints.append(endpoint)
         except BaseException:
             await self.__aexit__(None, None, None)
