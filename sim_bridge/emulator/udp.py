@@ -18,6 +18,34 @@ from .vehicle import VehicleEmulator
 MAX_DATAGRAM = 65535
 
 
+def bound_udp_socket(host: str, port: int) -> socket.socket:
+    """A non-blocking UDP socket bound to (host, port), for a transport whose reader drains it."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setblocking(False)
+        sock.bind((host, port))
+    except BaseException:
+        sock.close()
+        raise
+    return sock
+
+
+def read_waiting(sock: socket.socket, receive: Callable[[bytes, tuple], None],
+                 error: Callable[[OSError], None]) -> None:
+    """Hand every datagram waiting on `sock` to `receive`. asyncio reads one datagram per wake-up of
+    the loop; when a world tick keeps the loop busy longer than its period, the loop wakes once per
+    tick, and the rest would queue up into seconds of latency that looks like none."""
+    while True:
+        try:
+            data, addr = sock.recvfrom(MAX_DATAGRAM)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            error(exc)
+            return
+        receive(data, addr)
+
+
 @dataclass(frozen=True)
 class EndpointConfig:
     """Where one emulator listens, and where it sends unasked (None: only to whoever talked to it)."""
@@ -73,19 +101,8 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr) -> None:
         self._receive(data, addr)
-        # asyncio reads one datagram per wake-up of the loop. When a world tick keeps the loop busy
-        # longer than its period, only one datagram per vehicle is read between ticks: the services'
-        # setpoints (20 Hz) would queue up in the socket and the autopilot would fly commands seconds
-        # old while they look fresh. Everything that waits is read now.
-        while self._sock is not None:
-            try:
-                data, addr = self._sock.recvfrom(MAX_DATAGRAM)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError as exc:
-                self.error_received(exc)
-                return
-            self._receive(data, addr)
+        if self._sock is not None:   # the services' setpoints that queued during a long world tick
+            read_waiting(self._sock, self._receive, self.error_received)
 
     def _receive(self, data: bytes, addr) -> None:
         self.emulator.configure_parser(self._parser)
@@ -138,13 +155,7 @@ class EmulatorServer:
         loop = asyncio.get_running_loop()
         try:
             for emulator, config in zip(self.emulators, self._configs):
-                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                try:
-                    sock.setblocking(False)
-                    sock.bind((config.bind_host, config.bind_port))
-                except BaseException:
-                    sock.close()
-                    raise
+                sock = bound_udp_socket(config.bind_host, config.bind_port)
                 _, endpoint = await loop.create_datagram_endpoint(
                     lambda e=emulator, c=config, s=sock: VehicleEndpoint(e, c.target, self._clock, sock=s), sock=sock)
                 self.endpoints.append(endpoint)

@@ -12,10 +12,13 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import socket
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+
+from sim_bridge.emulator.udp import bound_udp_socket, read_waiting
 
 #: extra delay of a reordered datagram beyond its own delay, so the ones after it overtake it, s
 REORDER_EXTRA_S = 0.03
@@ -72,8 +75,9 @@ class ImpairedChannel:
 
 
 class _Socket(asyncio.DatagramProtocol):
-    def __init__(self, on_datagram: Callable[[bytes, tuple], None]) -> None:
+    def __init__(self, on_datagram: Callable[[bytes, tuple], None], sock: socket.socket) -> None:
         self.on_datagram = on_datagram
+        self.sock = sock
         self.transport: asyncio.DatagramTransport | None = None
 
     def connection_made(self, transport) -> None:
@@ -81,6 +85,7 @@ class _Socket(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr) -> None:
         self.on_datagram(data, addr)
+        read_waiting(self.sock, self.on_datagram, self.error_received)   # the rest, as the emulators do
 
     def error_received(self, exc) -> None:
         pass   # the other side is not listening yet: normal for UDP
@@ -107,10 +112,11 @@ class LossyProxy:
 
     async def __aenter__(self) -> LossyProxy:
         self._loop = loop = asyncio.get_running_loop()
-        _, self._vehicle_side = await loop.create_datagram_endpoint(
-            lambda: _Socket(self._from_vehicle), local_addr=(self.host, self.listen_port))
-        _, self._service_side = await loop.create_datagram_endpoint(
-            lambda: _Socket(self._from_service), local_addr=(self.host, 0))
+        vehicle, service = bound_udp_socket(self.host, self.listen_port), bound_udp_socket(self.host, 0)
+        _, self._vehicle_side = await loop.create_datagram_endpoint(lambda: _Socket(self._from_vehicle, vehicle),
+                                                                    sock=vehicle)
+        _, self._service_side = await loop.create_datagram_endpoint(lambda: _Socket(self._from_service, service),
+                                                                    sock=service)
         return self
 
     async def __aexit__(self, *exc) -> None:
