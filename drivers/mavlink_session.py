@@ -431,9 +431,10 @@ class AutopilotSession:
         """A mode-affecting command was refused: its mode never becomes ours."""
         self._pending = None
 
-    def command_unanswered(self, now_s: float) -> None:
-        """A mode-affecting command went unacknowledged after every try (`now_s`: when the link gave
-        up): the autopilot may have acted on it all the same, so its modes stay ours if they show up
-        within the grace period from now, rather than being taken for someone else's change."""
+    def command_unconfirmed(self, now_s: float) -> None:
+        """A mode-affecting command went unacknowledged after every try, or was accepted but its mode
+        not seen in time (`now_s`: when the link gave up waiting): the autopilot may have acted on it
+        all the same, so its modes stay ours if they show up within the grace period from now, rather
+        than being taken for someone else's change."""
         if self._requested is not None:
             self._pending = (self._requested, now_s + self._mode_grace_s)

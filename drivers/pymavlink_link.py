@@ -427,12 +427,16 @@ class PymavlinkLink:
             return
         try:
             await self._command(self._session.mode_command(mode, self._clock()))
-            await self._until(lambda s: s.mode is mode, timeout_s, f"mode {mode.value} not reached")
         except CommandUnanswered:
-            self._session.command_unanswered(self._clock())
+            self._session.command_unconfirmed(self._clock())
             raise
         except AutopilotCommandError:
             self._session.command_failed()
+            raise
+        try:
+            await self._until(lambda s: s.mode is mode, timeout_s, f"mode {mode.value} not reached")
+        except AutopilotCommandError:
+            self._session.command_unconfirmed(self._clock())   # accepted: its heartbeat may be late
             raise
 
     async def _until(self, predicate: Callable[[AutopilotStatus], bool], timeout_s: float, what: str) -> None:
@@ -461,7 +465,7 @@ class PymavlinkLink:
         try:
             await self._command(self._session.takeoff_command(altitude_m, self._clock()))
         except CommandUnanswered:
-            self._session.command_unanswered(self._clock())
+            self._session.command_unconfirmed(self._clock())
             raise
         except AutopilotCommandError:
             self._session.command_failed()

@@ -389,15 +389,16 @@ def test_refused_mode_request_keeps_the_old_expectation():
     assert not session.status(101.1).mode_changed_externally
 
 
-def test_an_unanswered_mode_request_that_shows_up_late_is_still_ours():
-    """The link gave up on DO_SET_MODE (no acknowledgement after every try: lost or too late on an
-    overloaded link) after the request's grace had passed; the autopilot had switched all the same."""
+def test_an_unconfirmed_mode_request_that_shows_up_late_is_still_ours():
+    """The link gave up on DO_SET_MODE (no acknowledgement after every try, or accepted but the mode
+    not in a heartbeat within the wait: both seen with 30 drones on 2 cores) after the request's grace
+    had passed; the autopilot had switched all the same."""
     session = connected(armed=True)
     session.mode_command(Mode.HOLD, 100.0)
     session.receive(1, 1, hb(HOLD, armed=True), 100.1)
     session.mode_command(Mode.OFFBOARD, 101.0)
     session.receive(1, 1, hb(HOLD, armed=True), 104.5)           # the request's own grace has lapsed
-    session.command_unanswered(104.6)
+    session.command_unconfirmed(104.6)
     session.receive(1, 1, hb(OFFBOARD, armed=True), 106.9)
     assert not session.status(106.9).mode_changed_externally
     refused = connected(armed=True)                              # a refusal is not
@@ -412,7 +413,7 @@ def test_an_unanswered_mode_request_that_shows_up_late_is_still_ours():
     late.receive(1, 1, hb(HOLD, armed=True), 100.1)
     late.mode_command(Mode.OFFBOARD, 101.0)
     late.receive(1, 1, hb(HOLD, armed=True), 104.5)
-    late.command_unanswered(104.6)
+    late.command_unconfirmed(104.6)
     late.receive(1, 1, hb(HOLD, armed=True), 107.7)
     late.receive(1, 1, hb(OFFBOARD, armed=True), 108.0)
     assert late.status(108.0).mode_changed_externally
