@@ -1,13 +1,16 @@
 """The fault matrix: the full stack (`pacnav-sim sitl --spawn --faults`) flies each fault plan of
 benchmarks/faults/ on the 4-drone small forest (90 s to arrive, as tests/test_sitl_e2e.py gives it) and
 prints one row per fault and affected drone: the reaction and its time, the time flown on stale input
-(against its bound plus one control tick), when it flew again, the swarm's outcome, collisions, and the
-dropped and rejected input counts. Each run's outputs stay in --out/<fault>/.
+(against its bound plus one control tick), when it flew again, the swarm's outcome, collisions, the
+dropped input count of the run, and the drone's inputs sent (junk, foreign commands) and rejected (by
+its service, by its autopilot).
+The plans in SIGNED fly with --mavlink-signing. Each run's outputs stay in --out/<fault>/.
 
     .venv/bin/python benchmarks/fault_matrix.py [--faults NAME ...] [--out DIR] [--reuse]
 
 The done-when of docs/faults.md: in every fault each affected drone flies on stale input no longer than
-one control tick (1 / planner.rate_hz) after the staleness threshold, with 0 collisions. The reaction is
+one control tick (1 / planner.rate_hz) after the staleness threshold, each time its input goes stale
+(the longest uninterrupted stretch; the sum over the run is shown too), with 0 collisions. The reaction is
 measured at the vehicle at the world loop's rate (50 Hz), so one world tick (0.02 s) of resolution is
 added to the bound.
 """
@@ -27,6 +30,8 @@ PLANS = ROOT / "benchmarks" / "faults"
 SMALL = ROOT / "config" / "scenarios" / "small.toml"
 CONTROL_TICK_S = 0.05
 WORLD_TICK_S = 0.02
+#: plans flown with --mavlink-signing (the attack only signing answers)
+SIGNED = {"foreign_commands"}
 
 
 def scenario(tmp: Path) -> Path:
@@ -42,7 +47,8 @@ def fly(name: str, out: Path, scenario_path: Path) -> dict:
     started = time.monotonic()
     for _ in range(3):   # another SITL on the machine may take the Zenoh port between the check and the bind
         proc = subprocess.run([sys.executable, "-m", "sim_bridge.cli", "sitl", "--scenario", str(scenario_path),
-                               "--spawn", "--out", str(run_dir), "--faults", str(PLANS / f"{name}.toml")], cwd=ROOT,
+                               "--spawn", "--out", str(run_dir), "--force", "--faults", str(PLANS / f"{name}.toml"),
+                               *(["--mavlink-signing"] if name in SIGNED else [])], cwd=ROOT,
                               capture_output=True, text=True, timeout=900)
         (run_dir / "stdout.txt").write_text(proc.stdout + proc.stderr)
         if "Address already in use" not in proc.stderr:
@@ -69,32 +75,53 @@ def rows(name: str, run_dir: Path) -> list[dict]:
     collisions = metrics["collisions"]["uav_uav"] + metrics["collisions"]["uav_tree"]
     proxy_dropped = sum(c.get("dropped_loss", 0) + c.get("dropped_blackout", 0)
                         for p in faults["mavlink_proxy"].values() for c in p.values())
-    common = {"fault": name, "outcome": outcome, "collisions": collisions, "exit_ok": sitl["ok"],
-              "behind_s": sitl["world_loop"]["truncated_s"],
+    sent = {}   # drone -> inputs the junk and foreign-command senders sent it
+    for event in faults["events"]:
+        for uav, counts in event.get("sent", {}).items():
+            sent[uav] = sent.get(uav, 0) + sum(counts.values())
+    autopilot_rejected = {u: sum(c.values()) for u, c in faults.get("autopilot_rejected", {}).items()}
+    rejected = {u: _sum(c, ("rejected.", "tracker.rejected.", "autopilot.packets_rejected"))
+                for u, c in counters.items()}
+    common = {"fault": name + (" (signed)" if name in SIGNED else ""), "outcome": outcome,
+              "collisions": collisions, "exit_ok": sitl["ok"], "behind_s": sitl["world_loop"]["truncated_s"],
               "dropped": proxy_dropped + sum(faults["sensor_filter"].get(k, 0) for k in faults["sensor_filter"]
                                              if k.endswith("stalled"))
               + sum(_sum(c, ("detections.dropped",)) for c in counters.values()),
-              "rejected": sum(_sum(c, ("rejected.", "tracker.rejected.", "autopilot.packets_rejected"))
-                              for c in counters.values()),
+              "junk_sent": sum(sent.values()), "rejected": sum(rejected.values()),
+              "autopilot_rejected": sum(autopilot_rejected.values()),
               "limited": sum(c.get("overload.limited_ticks", 0) for c in counters.values())}
     out = []
+    whole_run = set()   # drones with a row for a fault that lasts the whole run (one row each)
     scan_bound, setpoint_bound = faults["scan_bound_s"], faults["setpoint_bound_s"]
     events = faults["events"] or [{"drones": [{"uav": u} for u in faults["stale_scan_flight_s"]], "kind": "none"}]
     for event in events:
         if event.get("started_at_world_s") is None and "drones" not in event:   # the episode never got there
             out.append({**common, "uav": event["uav"], "stopped_by": "fault never started", "time_to_stop_s": None,
-                        "resumed_after_s": None, "stale_scan_s": 0.0, "stale_setpoint_s": 0.0, "within_bound": True,
+                        "resumed_after_s": None, "stale_scan_s": 0.0, "stale_setpoint_s": 0.0,
+                        "longest_stale_scan_s": 0.0, "longest_stale_setpoint_s": 0.0, "within_bound": True,
                         "bounds": ""})
         for d in event.get("drones", []):
             uav = d["uav"]
-            if event["kind"] == "mavlink_loss":   # lasts the whole run: the reaction is how often the link broke
+            if event["kind"] in ("mavlink_loss", "junk"):   # the whole run: the reaction is how often the link broke
+                if uav in whole_run:
+                    continue
+                whole_run.add(uav)
                 d = {**d, "stopped_by": f"{_link_losses(run_dir, uav)} link losses", "time_to_stop_s": None,
                      "resumed_after_s": None}
-            stale = max(faults["stale_scan_flight_s"][uav], faults["stale_setpoint_flight_s"][uav])
-            out.append({**common, "uav": uav, "stopped_by": d.get("stopped_by"),
+            elif event["kind"] == "foreign_commands":   # the whole episode: what the autopilot refused of it
+                d = {**d, "stopped_by": f"refused {autopilot_rejected.get(uav, 0)} of {sent.get(uav, 0)}",
+                     "time_to_stop_s": None, "resumed_after_s": None}
+            # the bound is on each uninterrupted stretch (runs before the stretches were kept: the sum)
+            longest = [faults.get(f"longest_{key}", faults[key])[uav]
+                       for key in ("stale_scan_flight_s", "stale_setpoint_flight_s")]
+            stale = max(longest)
+            out.append({**common, "junk_sent": sent.get(uav, 0), "rejected": rejected.get(uav, 0),
+                        "autopilot_rejected": autopilot_rejected.get(uav, 0), "uav": uav,
+                        "stopped_by": d.get("stopped_by"),
                         "time_to_stop_s": d.get("time_to_stop_s"), "resumed_after_s": d.get("resumed_after_s"),
                         "stale_scan_s": faults["stale_scan_flight_s"][uav],
                         "stale_setpoint_s": faults["stale_setpoint_flight_s"][uav],
+                        "longest_stale_scan_s": longest[0], "longest_stale_setpoint_s": longest[1],
                         "within_bound": stale <= CONTROL_TICK_S + WORLD_TICK_S + 1e-9,
                         "bounds": f"scan {scan_bound:g} s, setpoints {setpoint_bound:g} s"})
     return out
@@ -105,16 +132,17 @@ def _fmt(value, spec: str = ".2f") -> str:
 
 
 def table(all_rows: list[dict]) -> str:
-    lines = ["| fault | drone | reaction | time to stop | stale flight (scan / setpoints) | within bound | "
-             "flew again after | swarm outcome | collisions | dropped | rejected | speed-capped ticks | "
-             "world behind | exits |",
-             "|---|---|---|---:|---:|---|---:|---|---:|---:|---:|---:|---:|---|"]
+    lines = ["| fault | drone | reaction | time to stop | stale flight, longest (all): scan / setpoints | within bound | "
+             "flew again after | swarm outcome | collisions | dropped | sent to the drone | rejected (service / autopilot) | "
+             "speed-capped ticks | world behind | exits |",
+             "|---|---|---|---:|---:|---|---:|---|---:|---:|---:|---:|---:|---:|---|"]
     for r in all_rows:
         lines.append(
             f"| {r['fault']} | {r['uav']} | {r['stopped_by'] or '-'} | {_fmt(r['time_to_stop_s'])} s | "
-            f"{r['stale_scan_s']:.2f} / {r['stale_setpoint_s']:.2f} s | {'yes' if r['within_bound'] else 'NO'} | "
+            f"{r['longest_stale_scan_s']:.2f} ({r['stale_scan_s']:.2f}) / {r['longest_stale_setpoint_s']:.2f} "
+            f"({r['stale_setpoint_s']:.2f}) s | {'yes' if r['within_bound'] else 'NO'} | "
             f"{_fmt(r['resumed_after_s'], '.1f')} s | {r['outcome']} | {r['collisions']} | {r['dropped']} | "
-            f"{r['rejected']} | {r['limited']} | {r['behind_s']:.1f} s | {'clean' if r['exit_ok'] else 'PROBLEM'} |")
+            f"{r['junk_sent']} | {r['rejected']} / {r['autopilot_rejected']} | {r['limited']} | {r['behind_s']:.1f} s | {'clean' if r['exit_ok'] else 'PROBLEM'} |")
     return "\n".join(lines)
 
 

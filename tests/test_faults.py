@@ -138,6 +138,19 @@ def test_the_monitor_times_the_stop_and_sums_flight_on_stale_input():
     assert drone.speed_at_start_m_s == 1.0
 
 
+def test_the_longest_stretch_of_stale_flight_is_kept_beside_the_sum():
+    monitor = ReactionMonitor(["uav1"], scan_bound_s=0.5, setpoint_bound_s=1.0)
+    monitor.observe(0.0, [_sample(1.0)])
+    for k in range(1, 100):   # bursts: the scan goes stale each second, the drone flies on 2 or 3 ticks
+        t = k * 0.02
+        age = t % 1.0 + 0.005
+        limit = 0.565 if t < 1.0 else 0.545
+        monitor.observe(t, [_sample(1.0 if age < limit - 1e-9 else 0.0, scan_age=age)])
+    assert monitor.stale_scan_flight_s[0] == pytest.approx(0.06 + 0.04)
+    assert monitor.longest_stale_scan_flight_s[0] == pytest.approx(0.06)
+    assert monitor.longest_stale_setpoint_flight_s[0] == 0.0
+
+
 def test_the_autopilots_hold_counts_as_a_stop_and_an_old_setpoint_as_stale():
     monitor = ReactionMonitor(["uav1"], scan_bound_s=0.5, setpoint_bound_s=1.0)
     kill = Fault(0, "service_kill", "uav1", 0.0, "world", {"restart_after_s": 1.0})
@@ -172,6 +185,7 @@ def test_the_fault_matrix_plans_are_valid_for_the_small_forest():
 
     plans = sorted((Path(__file__).resolve().parents[1] / "benchmarks" / "faults").glob("*.toml"))
     kinds = {f.kind for path in plans for f in load_plan(path, ["uav1", "uav2", "uav3", "uav4"]).faults}
-    assert len(plans) == 12
+    assert len(plans) == 15
     assert kinds == {"mavlink_loss", "mavlink_blackout", "sensor_stall", "sensor_delay", "sensor_burst",
-                     "sensor_clock_offset", "service_kill", "autopilot_reboot", "zenoh_restart", "cpu_starvation"}
+                     "sensor_clock_offset", "service_kill", "autopilot_reboot", "zenoh_restart", "cpu_starvation",
+                     "junk", "foreign_commands"}

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import socket
 import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -13,6 +14,36 @@ from typing import Callable, Sequence
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .vehicle import VehicleEmulator
+
+MAX_DATAGRAM = 65535
+
+
+def bound_udp_socket(host: str, port: int) -> socket.socket:
+    """A non-blocking UDP socket bound to (host, port), for a transport whose reader drains it."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setblocking(False)
+        sock.bind((host, port))
+    except BaseException:
+        sock.close()
+        raise
+    return sock
+
+
+def read_waiting(sock: socket.socket, receive: Callable[[bytes, tuple], None],
+                 error: Callable[[OSError], None]) -> None:
+    """Hand every datagram waiting on `sock` to `receive`. asyncio reads one datagram per wake-up of
+    the loop; when a world tick keeps the loop busy longer than its period, the loop wakes once per
+    tick, and the rest would queue up into seconds of latency that looks like none."""
+    while True:
+        try:
+            data, addr = sock.recvfrom(MAX_DATAGRAM)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            error(exc)
+            return
+        receive(data, addr)
 
 
 @dataclass(frozen=True)
@@ -36,8 +67,9 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
     what comes in is only counted by message type (`received_while_silent`)."""
 
     def __init__(self, emulator: VehicleEmulator, target: tuple[str, int] | None, clock: Callable[[], float],
-                 peer_timeout_s: float = 10.0) -> None:
+                 peer_timeout_s: float = 10.0, sock: socket.socket | None = None) -> None:
         self.emulator = emulator
+        self._sock = sock      # the non-blocking socket under the transport, drained on each wake-up
         self.target = target
         self._clock = clock
         self._peer_timeout_s = peer_timeout_s
@@ -68,6 +100,11 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
         pass   # ICMP port-unreachable while nobody listens on the target yet: normal for UDP
 
     def datagram_received(self, data: bytes, addr) -> None:
+        self._receive(data, addr)
+        if self._sock is not None:   # the services' setpoints that queued during a long world tick
+            read_waiting(self._sock, self._receive, self.error_received)
+
+    def _receive(self, data: bytes, addr) -> None:
         self.emulator.configure_parser(self._parser)
         try:
             messages = self._parser.parse_buffer(data) or []
@@ -118,9 +155,9 @@ class EmulatorServer:
         loop = asyncio.get_running_loop()
         try:
             for emulator, config in zip(self.emulators, self._configs):
+                sock = bound_udp_socket(config.bind_host, config.bind_port)
                 _, endpoint = await loop.create_datagram_endpoint(
-                    lambda e=emulator, c=config: VehicleEndpoint(e, c.target, self._clock),
-                    local_addr=(config.bind_host, config.bind_port))
+                    lambda e=emulator, c=config, s=sock: VehicleEndpoint(e, c.target, self._clock, sock=s), sock=sock)
                 self.endpoints.append(endpoint)
         except BaseException:
             await self.__aexit__(None, None, None)
