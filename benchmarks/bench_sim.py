@@ -1,7 +1,8 @@
 """Real-time factor of the in-process simulator on the `forest` scenario against the swarm size, on one core.
 
 Each episode is a whole `run_episode` call (world generation, every drone's pipeline, sensors, dynamics and
-the metrics afterwards) timed from outside, after one short episode that loads the compiled kernels; the
+the metrics afterwards) timed from outside, after every compiled kernel is loaded (`kernels.prepare`) and
+one short episode is flown; the
 10-drone episodes run to their end (arrival or timeout), larger swarms are cut at `--max-sim-s` of
 simulated time. Also reports the share of the wall time spent
 inside the drones' pipelines, the rest being the simulator (sensors, dynamics, bookkeeping).
@@ -39,7 +40,8 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from sim_bridge import runner  # noqa: E402
+from pacnav_onboard.config.settings import OnboardConfig  # noqa: E402
+from sim_bridge import kernels, runner  # noqa: E402
 from sim_bridge.scenario import load_scenario  # noqa: E402
 
 FOREST = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "forest.toml"
@@ -74,8 +76,11 @@ def cut(scenario, count: int, timeout_s: float):
 
 
 def warm_up(base, seed: int) -> float:
-    """Fly the short episode that loads the compiled kernels; returns its wall seconds."""
+    """Load every compiled kernel, as a batch does before its first episode (`kernels.prepare`: the
+    pipeline's warm-up, which reaches the kernels a short episode may not, such as the lost follower's),
+    then fly the short episode; returns the wall seconds."""
     started = time.perf_counter()
+    kernels.prepare(base, OnboardConfig())
     runner.run_episode(cut(base, base.swarm.count, 3.0), seed)
     return time.perf_counter() - started
 

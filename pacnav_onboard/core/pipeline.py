@@ -13,8 +13,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from pacnav_onboard.core.planning.avoidance import avoidance_vector
-from pacnav_onboard.core.planning.command import heading, horizontal_command, vertical_speed
+from pacnav_onboard.core.planning.command import setpoint
 from pacnav_onboard.core.planning.detour import detour
 from pacnav_onboard.core.planning.heading_search import search_yaw
 from pacnav_onboard.core.messages import DetectionFrame, OwnState, Scan, TrackSet, VelocityCommand
@@ -70,6 +69,11 @@ class Pipeline:
         self._search_yaw_rad: float | None = None
         self._detour = planner.detour and not planner.faithful and self.navigator.detours
         self._detour_side = 0
+        # what `command.setpoint` takes as `constants`, in its order, as floats: one compiled signature
+        self._setpoint_constants = tuple(float(v) for v in (
+            planner.safety_radius_m, planner.influence_radius_m, planner.avoidance_gain, planner.clamp_clearance_m,
+            planner.repulsion_below_speed_m_s, planner.max_speed_m_s, planner.max_accel_m_s2, planner.altitude_m,
+            planner.altitude_gain_per_s, planner.max_vertical_speed_m_s, planner.heading_mode == "neighbours"))
 
     def _obstacles_from(self, scan: Scan | None) -> np.ndarray:
         """Scan obstacles in the local frame, converted once per scan (the service hands the same scan
@@ -110,18 +114,14 @@ class Pipeline:
         if self._detour:
             n, self._detour_side = detour(p, n, scan_points, s.detour_lookahead_m, s.detour_clearance_m,
                                           self._detour_side)
-        obstacles = np.concatenate([scan_points, neighbours]) if len(neighbours) else scan_points
-        c = avoidance_vector(p, obstacles, self.previous_command_enu_m_s, s.safety_radius_m,
-                             s.influence_radius_m, s.avoidance_gain, s.clamp_clearance_m,
-                             s.repulsion_below_speed_m_s)
         dt = 0.0 if self.previous_t_s is None else now_s - self.previous_t_s
-        u_x, u_y = horizontal_command(n, c, self.previous_command_enu_m_s, s.max_speed_m_s,
-                                      s.max_accel_m_s2, dt)
+        p_x, p_y, z = own_state.position_enu_m.tolist()
+        previous_x, previous_y = self.previous_command_enu_m_s.tolist()
+        u_x, u_y, c_x, c_y, vz, yaw = setpoint(p_x, p_y, z, own_state.yaw_rad, float(n[0]), float(n[1]), scan_points,
+                                               neighbours, previous_x, previous_y, dt, self._setpoint_constants)
         u = np.array([u_x, u_y])
-        vz = vertical_speed(float(own_state.position_enu_m[2]), s.altitude_m, s.altitude_gain_per_s,
-                            s.max_vertical_speed_m_s)
+        c = np.array([c_x, c_y])
         if len(neighbours) or self._search_yaw_rate_rad_s == 0.0:
-            yaw = heading(s.heading_mode, own_state.yaw_rad, u, neighbours - p)
             self._search_yaw_rad = None
         else:
             yaw = self._search_yaw_rad = search_yaw(self._search_yaw_rad, own_state.yaw_rad,
