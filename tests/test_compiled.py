@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pacnav_onboard.core import scan_obstacles
-from pacnav_onboard.core.planning import avoidance, command, navigation, path_metrics, target_selection
+from pacnav_onboard.core.planning import avoidance, cohesion, command, navigation, path_metrics, target_selection
 from pacnav_onboard.core.tracking import (association, columns, gating, initiation, kalman, linalg, maintenance,
                                           measurement, tracker)
 from pacnav_onboard.core.tracking.columns import TrackColumns
@@ -45,6 +45,22 @@ def command_args(rng):
     n[rng.random(2) < 0.05] = np.nan
     return (*n, *rng.normal(0, 0.5, 2), *rng.normal(0, 0.8, 2), 1.0, float(rng.choice([0.0, 2.0])),
             float(rng.choice([0.0, 0.05])))
+
+
+def setpoint_args(rng):
+    n = rng.normal(0, 1.5, 2)
+    n[rng.random(2) < 0.05] = np.nan
+    neighbours = rng.normal(0, 3, (int(rng.integers(0, 8)), 3))[:, :2]   # a view, as the tracks give it
+    constants = (1.0, 1.5, 1.0, 0.05, 0.05, 1.0, float(rng.choice([0.0, 2.0])), 2.0, 1.0, 0.5,
+                 float(rng.random() < 0.7))
+    return (*rng.normal(0, 1, 2), float(rng.normal(2.0, 0.5)), float(rng.uniform(-3, 3)), *n,
+            points(rng, int(rng.integers(0, 12)), 2.0), neighbours, *rng.normal(0, 0.8, 2),
+            float(rng.choice([0.0, 0.05])), constants)
+
+
+def pull_args(rng):
+    return (*rng.normal(0, 3, 2), rng.normal(0, 6, (int(rng.integers(0, 12)), 2)), float(rng.choice([0.0, 0.5])),
+            1.2, 4.0, 2.0, 1.5, bool(rng.random() < 0.6), *rng.normal(0, 1, 2))
 
 
 def uninformed_args(rng):
@@ -503,6 +519,13 @@ KERNELS = [
     (navigation._horizontal_distances, lambda rng: (rng.normal(0, 5, (int(rng.integers(0, 12)), 3)), *rng.normal(0, 1, 2))),
     (command._mean_bearing, bearing_args),
     (command._horizontal_command, command_args),
+    (command._heading, lambda rng: (bool(rng.random() < 0.7), float(rng.uniform(-3, 3)), *rng.normal(0, 0.3, 2),
+                                    *bearing_args(rng))),
+    (command._vertical_speed, lambda rng: (float(rng.choice([np.nan, 1.0, 2.5])), 2.0, 1.0, 0.5)),
+    (command.setpoint, setpoint_args),
+    (cohesion._pull, pull_args),
+    (scan_obstacles._obstacles_enu, lambda rng: (*cluster_args(rng)[:3], *rng.normal(0, 5, 2),
+                                                  *cluster_args(rng)[3:5])),
     (scan_obstacles._cluster_nearest, cluster_args),
     (target_selection._candidate_mask, mask_args),
     (target_selection._candidate_scores, score_args),

@@ -9,7 +9,7 @@ import pytest
 
 from pacnav_onboard.core import scan_obstacles
 from pacnav_onboard.core.messages import Scan
-from pacnav_onboard.core.planning import avoidance, command, navigation, path_metrics, target_selection
+from pacnav_onboard.core.planning import avoidance, cohesion, command, navigation, path_metrics, target_selection
 from tests.builders import random_histories as histories
 
 CASES = 200
@@ -214,6 +214,42 @@ def test_horizontal_command_against_clipped_norms():
         assert np.linalg.norm(got) <= 1.0 + 1e-12
 
 
+def test_setpoint_is_the_command_chain_called_step_by_step():
+    """The pipeline's one call gives bit for bit what the public functions give one after the other."""
+    for rng in cases():
+        p, previous, z, yaw = rng.normal(0, 1, 2), rng.normal(0, 0.8, 2), float(rng.normal(2, 0.5)), float(rng.uniform(-3, 3))
+        n = rng.normal(0, 1.5, 2)
+        scan, neighbours = points(rng, int(rng.integers(0, 12)), 2.0), rng.normal(0, 3, (int(rng.integers(0, 8)), 3))[:, :2]
+        accel, dt, mode = float(rng.choice([0.0, 2.0])), float(rng.choice([0.0, 0.05])), str(rng.choice(["neighbours", "motion"]))
+        constants = (1.0, 1.5, 0.7, 0.05, 0.05, 1.0, accel, 2.0, 1.0, 0.5, float(mode == "neighbours"))
+        got = command.setpoint(*p, z, yaw, *n, scan, neighbours, *previous, dt, constants)
+        c = avoidance.avoidance_vector(p, np.concatenate([scan, neighbours]), previous, 1.0, 1.5, 0.7, 0.05, 0.05)
+        u = command.horizontal_command(n, c, previous, 1.0, accel, dt)
+        expected = (*u, *c, command.vertical_speed(z, 2.0, 1.0, 0.5), command.heading(mode, yaw, np.array(u), neighbours - p))
+        assert got == expected
+
+
+def reference_pull(p, neighbours, weight, gain, proximity_m, ramp_m, lookahead_m, along):
+    if len(neighbours) == 0:
+        return np.zeros(2)
+    offset = neighbours.mean(axis=0) - p
+    distance = np.linalg.norm(offset)
+    pull = weight * gain * np.clip((distance - proximity_m) / ramp_m, 0, 1) * offset * min(1.0, lookahead_m / distance)
+    if along is not None and np.linalg.norm(along) > 1e-9:
+        unit = along / np.linalg.norm(along)
+        pull = pull - min(pull @ unit, 0.0) * unit     # the part against n removed, the rest kept
+    return pull
+
+
+def test_cohesion_pull_against_the_centroid_offset():
+    for rng in cases():
+        p, neighbours = rng.normal(0, 3, 2), rng.normal(0, 6, (int(rng.integers(0, 12)), 2))
+        along = rng.normal(0, 1, 2) if rng.random() < 0.6 else None
+        got = cohesion._pull(*p, neighbours, 0.5, 1.2, 4.0, 2.0, 1.5, along is not None,
+                             *(along if along is not None else (0.0, 0.0)))
+        assert close(got, reference_pull(p, neighbours, 0.5, 1.2, 4.0, 2.0, 1.5, along))
+
+
 # --- scan obstacles ----------------------------------------------------------------------------------------
 
 def reference_clusters(angles, ranges, range_max, yaw, gap_m, full_circle):
@@ -248,6 +284,18 @@ def test_scan_clusters_against_run_labelling():
         got = scan_obstacles._cluster_nearest(angles, ranges, 8.0, yaw, 0.3, full)
         expected = reference_clusters(angles, ranges, 8.0, yaw, 0.3, full)
         assert got.shape == expected.shape and close(got, expected)   # in the order of their first beams
+
+
+def test_scan_obstacles_are_the_clusters_of_a_full_circle_moved_to_the_position():
+    for rng in cases():
+        beams = int(rng.choice([1, 2, 7, 180]))
+        ranges = rng.choice([1.0, 1.05, 3.0, np.inf], beams) + rng.normal(0, 0.02, beams)
+        span = float(rng.choice([2 * np.pi, np.pi]))     # a 360° LiDAR, or one that sees half round
+        angles = np.arange(beams) * (span / beams) - span / 2
+        p, yaw = rng.normal(0, 5, 2), float(rng.uniform(-np.pi, np.pi))
+        got = scan_obstacles._obstacles_enu(angles, ranges, 8.0, *p, yaw, 0.3)
+        expected = reference_clusters(angles, ranges, 8.0, yaw, 0.3, beams > 1 and span == 2 * np.pi)
+        assert got.shape == expected.shape and close(got, expected + p)
 
 
 def test_scan_clusters_by_hand_at_their_edges():

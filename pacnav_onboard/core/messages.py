@@ -42,7 +42,7 @@ def _of_fresh_arrays(cls, **fields):
     value = object.__new__(cls)
     for name, field_value in fields.items():
         if type(field_value) is np.ndarray:
-            field_value.flags.writeable = False
+            field_value.setflags(write=False)   # half the cost of setting `flags.writeable`
         object.__setattr__(value, name, field_value)
     return value
 
@@ -150,6 +150,11 @@ class VelocityCommand:
     def __post_init__(self) -> None:
         _set(self, "velocity_enu_m_s", frozen_array(self.velocity_enu_m_s, (3,), "velocity_enu_m_s"))
         _set(self, "yaw_rad", float(self.yaw_rad))
+
+    @classmethod
+    def _of_fresh_arrays(cls, velocity_enu_m_s: np.ndarray, yaw_rad: float) -> VelocityCommand:
+        """A command from a (3,) float array handed over as `_of_fresh_arrays` (the module's) takes it."""
+        return _of_fresh_arrays(cls, velocity_enu_m_s=velocity_enu_m_s, yaw_rad=float(yaw_rad))
 
     @classmethod
     def stop(cls, yaw_rad: float) -> VelocityCommand:

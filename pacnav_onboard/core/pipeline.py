@@ -134,7 +134,7 @@ class Pipeline:
         self.previous_command_enu_m_s = u
         self.previous_t_s = now_s
         return PipelineOutput(
-            VelocityCommand([u_x, u_y, vz], yaw),
+            VelocityCommand._of_fresh_arrays(np.array([u_x, u_y, vz]), yaw),
             Diagnostics(informed=self.goal_enu_m is not None, target_id=decision.target_id,
                         target_enu_m=decision.target_enu_m, target_switched=switched,
                         candidate_scores=decision.candidate_scores, track_count=len(tracks),

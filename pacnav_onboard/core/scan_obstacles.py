@@ -18,11 +18,22 @@ from pacnav_onboard.core.messages import Scan
 def scan_obstacles_enu(scan: Scan, position_enu_m: np.ndarray, yaw_rad: float, cluster_gap_m: float) -> np.ndarray:
     """Nearest point of each cluster of returns, in the local ENU plane (m, 2), for the drone pose at
     the scan's time. Beams with inf, NaN, non-positive or beyond-range values are no return."""
-    a = scan.angles_rad
-    full_circle = a.size > 1 and abs(a[-1] - a[0]) + abs(a[1] - a[0]) >= 2 * math.pi - 1e-6
-    points = _cluster_nearest(a, scan.ranges_m, float(scan.range_max_m), float(yaw_rad), float(cluster_gap_m),
-                              full_circle)
-    return points + position_enu_m[:2]
+    return _obstacles_enu(scan.angles_rad, scan.ranges_m, float(scan.range_max_m), float(position_enu_m[0]),
+                          float(position_enu_m[1]), float(yaw_rad), float(cluster_gap_m))
+
+
+@kernel
+def _obstacles_enu(angles_rad, ranges_m, range_max_m, p_x, p_y, yaw_rad, cluster_gap_m):
+    """`scan_obstacles_enu` in one compiled call: whether the beams span a full circle, their clusters
+    (`_cluster_nearest`), moved to the drone's position."""
+    beams = angles_rad.shape[0]
+    full_circle = beams > 1 and (abs(angles_rad[beams - 1] - angles_rad[0]) + abs(angles_rad[1] - angles_rad[0])
+                                 >= 2 * math.pi - 1e-6)
+    points = _cluster_nearest(angles_rad, ranges_m, range_max_m, yaw_rad, cluster_gap_m, full_circle)
+    for k in range(points.shape[0]):
+        points[k, 0] += p_x
+        points[k, 1] += p_y
+    return points
 
 
 @kernel

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pacnav_onboard.core.planning.cohesion import centroid, last_seen
 from pacnav_onboard.core.planning.navigation import uninformed_navigation
 from pacnav_onboard.config.settings import PlannerSettings
 
@@ -25,7 +26,7 @@ class LostFollower:
     def __init__(self) -> None:
         self.last_target_enu_m: np.ndarray | None = None
         self.last_target_velocity_enu_m_s = np.zeros(2)
-        self.last_centroid_enu_m: np.ndarray | None = None
+        self._last_seen_enu_m: np.ndarray | None = None
         self.aim_enu_m: np.ndarray | None = None
         self.lost_since_s: float | None = None
         self.searching = False
@@ -35,11 +36,17 @@ class LostFollower:
         """Remember this tick's target (when there is one) and the centroid of the neighbours in view;
         a target ends any search."""
         if len(neighbours_enu_m):
-            self.last_centroid_enu_m = np.add.reduce(neighbours_enu_m) / len(neighbours_enu_m)   # = np.mean, cheaper
+            self._last_seen_enu_m = last_seen(neighbours_enu_m)
         if target_enu_m is not None:
             self.last_target_enu_m = np.array(target_enu_m, float)
             self.last_target_velocity_enu_m_s = np.array(target_velocity_enu_m_s, float)
             self.aim_enu_m, self.lost_since_s, self.searching = None, None, False
+
+    @property
+    def last_centroid_enu_m(self) -> np.ndarray | None:
+        """The centroid of the neighbours last seen (None before any), taken only when it is asked for:
+        a follower observes the neighbours at every tick and needs their centroid rarely."""
+        return centroid(self._last_seen_enu_m)
 
     def navigate(self, t_s: float, position_enu_m: np.ndarray, neighbours_enu_m: np.ndarray,
                  settings: PlannerSettings) -> tuple[np.ndarray, str]:

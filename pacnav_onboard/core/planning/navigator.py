@@ -8,7 +8,6 @@ a comparison between them measures only the choice of target and navigation vect
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
 from typing import Mapping, Protocol
 
 import numpy as np
@@ -37,10 +36,16 @@ class NavigationContext:
         """p̌_ij of every track, horizontal, (n, 2) (a read-only view)."""
         return self.tracks.position_enu_m[:, :2]
 
-    @cached_property
+    @property
     def neighbour_distances_m(self) -> np.ndarray:
-        """‖p̌_ij − p_i‖ of every track, horizontal, (n,)."""
-        return horizontal_distances(self.tracks.position_enu_m, self.position_enu_m)
+        """‖p̌_ij − p_i‖ of every track, horizontal, (n,), computed on first use. (Kept in the instance's
+        dictionary, not a field: a memo of the frozen fields. `functools.cached_property` takes a lock at
+        every read in this Python, which at every drone's every tick costs as much as the distances.)"""
+        distances = self.__dict__.get("_neighbour_distances_m")
+        if distances is None:
+            distances = self.__dict__["_neighbour_distances_m"] = horizontal_distances(
+                self.tracks.position_enu_m, self.position_enu_m)
+        return distances
 
 
 @dataclass(frozen=True, eq=False)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pacnav_onboard.core.planning.cohesion import centroid, last_seen
 from pacnav_onboard.core.planning.navigation import informed_navigation
 from pacnav_onboard.config.settings import PlannerSettings
 
@@ -26,9 +27,15 @@ class Regroup:
     """An informed drone's memory of its neighbours and of its current regroup."""
 
     def __init__(self) -> None:
-        self.last_centroid_enu_m: np.ndarray | None = None
+        self._last_seen_enu_m: np.ndarray | None = None
         self.waiting_since_s: float | None = None
         self.going_until_s = -np.inf
+
+    @property
+    def last_centroid_enu_m(self) -> np.ndarray | None:
+        """The centroid of the neighbours last seen (None before any), taken only when a regroup flies
+        back to it."""
+        return centroid(self._last_seen_enu_m)
 
     def navigate(self, t_s: float, position_enu_m: np.ndarray, neighbours_enu_m: np.ndarray,
                  distances_m: np.ndarray, settings: PlannerSettings) -> np.ndarray | None:
@@ -40,8 +47,8 @@ class Regroup:
         radius = s.regroup_distance_m if self.waiting_since_s is None else s.regroup_rejoin_m
         kept = int(np.count_nonzero(distances_m <= radius))
         if len(neighbours_enu_m):
-            self.last_centroid_enu_m = np.add.reduce(neighbours_enu_m) / len(neighbours_enu_m)   # = np.mean, cheaper
-        if kept >= s.regroup_min_neighbours or self.last_centroid_enu_m is None:   # none ever seen: none to wait for
+            self._last_seen_enu_m = last_seen(neighbours_enu_m)
+        if kept >= s.regroup_min_neighbours or self._last_seen_enu_m is None:   # none ever seen: none to wait for
             self.waiting_since_s = None
             return None
         if self.waiting_since_s is None:
