@@ -14,6 +14,7 @@ def test_positions_of_all_tracks_or_of_those_asked_for_are_read_only_views():
     every = h.positions()
     assert every.shape == (2, 3, 2) and every[:, 0, 0].tolist() == [4.0, 7.0]
     assert h.positions((7, 4))[:, 0, 0].tolist() == [7.0, 4.0]
-    for view in (every, h.positions((7,))):
+    assert h.positions((4, 7))[:, 0, 0].tolist() == [4.0, 7.0]     # every track in order: the array itself
+    for view in (every, h.positions((4, 7)), h.positions((7,))):
         with pytest.raises(ValueError):
             view[0, 0, 0] = 1.0

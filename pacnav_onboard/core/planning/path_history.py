@@ -26,25 +26,27 @@ class PathHistories:
         self.slots = int(math.floor(window_s / sample_s + 1e-9)) + 1
         self.epoch: int | None = None
         self._rows: dict[int, int] = {}                       # track id → row in the array
+        self._ids: tuple[int, ...] = ()                        # the same ids in row order
         self._positions = np.full((0, self.slots, 2), np.nan)
         self.version = 0                                       # changes whenever the samples change
 
     @property
     def track_ids(self) -> tuple[int, ...]:
-        return tuple(self._rows)
+        return self._ids
 
     def update(self, tracks: TrackSet, t_s: float) -> None:
         """Drop the histories of tracks no longer confirmed (a lost track loses its history) and, when a
         new grid instant has passed, shift every history by the elapsed epochs and sample each track."""
         epoch = int(math.floor(t_s / self.sample_s + 1e-9))
         ids = tracks.track_ids
-        if tuple(self._rows) != ids:
+        if self._ids != ids:
             old = self._positions
             fresh = np.full((len(ids), self.slots, 2), np.nan)
             for row, track_id in enumerate(ids):
                 if track_id in self._rows:
                     fresh[row] = old[self._rows[track_id]]
             self._rows = {track_id: row for row, track_id in enumerate(ids)}
+            self._ids = ids
             self._positions = fresh
             self.version += 1
         if self.epoch is None or epoch > self.epoch:
@@ -58,8 +60,8 @@ class PathHistories:
 
     def positions(self, track_ids: tuple[int, ...] | list[int] | None = None) -> np.ndarray:
         """Samples (len(track_ids), slots, 2), newest slot first, NaN where missing (read-only view)."""
-        if track_ids is None:
-            out = self._positions
+        if track_ids is None or tuple(track_ids) == self._ids:   # every row in order (the planner's call):
+            out = self._positions                                  # no copy, the array is never written
         else:
             out = self._positions[[self._rows[i] for i in track_ids]]
         view = out.view()
