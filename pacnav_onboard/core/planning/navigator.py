@@ -40,7 +40,7 @@ class NavigationContext:
     def neighbour_distances_m(self) -> np.ndarray:
         """‖p̌_ij − p_i‖ of every track, horizontal, (n,), computed on first use. (Kept in the instance's
         dictionary, not a field: a memo of the frozen fields. `functools.cached_property` takes a lock at
-        every read in this Python, which at every drone's every tick costs as much as the distances.)"""
+        each instance's first read in Python 3.11, and every drone's every tick makes a new context.)"""
         distances = self.__dict__.get("_neighbour_distances_m")
         if distances is None:
             distances = self.__dict__["_neighbour_distances_m"] = horizontal_distances(
