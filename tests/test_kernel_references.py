@@ -217,15 +217,18 @@ def test_horizontal_command_against_clipped_norms():
 def test_setpoint_is_the_command_chain_called_step_by_step():
     """The pipeline's one call gives bit for bit what the public functions give one after the other."""
     for rng in cases():
-        p, previous, z, yaw = rng.normal(0, 1, 2), rng.normal(0, 0.8, 2), float(rng.normal(2, 0.5)), float(rng.uniform(-3, 3))
-        n = rng.normal(0, 1.5, 2)
-        scan, neighbours = points(rng, int(rng.integers(0, 12)), 2.0), rng.normal(0, 3, (int(rng.integers(0, 8)), 3))[:, :2]
-        accel, dt, mode = float(rng.choice([0.0, 2.0])), float(rng.choice([0.0, 0.05])), str(rng.choice(["neighbours", "motion"]))
+        p, previous, n = rng.normal(0, 1, 2), rng.normal(0, 0.8, 2), rng.normal(0, 1.5, 2)
+        z, yaw = float(rng.normal(2, 0.5)), float(rng.uniform(-3, 3))
+        scan = points(rng, int(rng.integers(0, 12)), 2.0)
+        neighbours = rng.normal(0, 3, (int(rng.integers(0, 8)), 3))[:, :2]   # a view, as the tracks give it
+        accel, dt = float(rng.choice([0.0, 2.0])), float(rng.choice([0.0, 0.05]))
+        mode = str(rng.choice(["neighbours", "motion"]))
         constants = (1.0, 1.5, 0.7, 0.05, 0.05, 1.0, accel, 2.0, 1.0, 0.5, float(mode == "neighbours"))
         got = command.setpoint(*p, z, yaw, *n, scan, neighbours, *previous, dt, constants)
         c = avoidance.avoidance_vector(p, np.concatenate([scan, neighbours]), previous, 1.0, 1.5, 0.7, 0.05, 0.05)
         u = command.horizontal_command(n, c, previous, 1.0, accel, dt)
-        expected = (*u, *c, command.vertical_speed(z, 2.0, 1.0, 0.5), command.heading(mode, yaw, np.array(u), neighbours - p))
+        expected = (*u, *c, command.vertical_speed(z, 2.0, 1.0, 0.5),
+                    command.heading(mode, yaw, np.array(u), neighbours - p))
         assert got == expected
 
 
