@@ -176,7 +176,12 @@ def test_a_ctrl_c_in_this_process_is_raised_between_ticks_not_where_it_lands(mon
         return run_episode(scenario, seed, controller, config).summary()
 
     monkeypatch.setattr(executor, "run_summary", episode_with_a_ctrl_c_inside_its_second)
-    outcome = execute(batch(tiny(), 3, 0), LocalBackend(1), progress=False)
+    # as in an interactive shell (a shell's background job starts with SIGINT ignored)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        outcome = execute(batch(tiny(), 3, 0), LocalBackend(1), progress=False)
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert outcome.interrupted and outcome.finished_of() == "1 of 3 finished"
     assert ticks_after_signal == ["kernel returned"]         # raised at the first tick after it, not before
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
