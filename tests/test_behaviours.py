@@ -81,6 +81,32 @@ def test_lost_follower_searches_where_it_is_after_the_timeout():
     assert lost.navigate(S.lost_timeout_s, np.array([-20.0, 0.0]), NONE, S)[1] == "search"
 
 
+def test_a_search_that_finds_no_one_ends_in_a_leg_along_the_last_heading_then_searches_again():
+    lost = LostFollower()
+    lost.observe(np.array([[5.0, 0.0]]), np.array([5.0, 0.0]), np.array([0.0, 2.0]))   # flying north
+    at = np.array([5.0, 4.0])                                        # on the aim (5, 0 + 2 s × 2 m/s)
+    assert lost.navigate(0.0, at, NONE, S)[1] == "search"
+    assert lost.navigate(S.lost_search_s - 0.1, at, NONE, S)[1] == "search"
+    n, mode = lost.navigate(S.lost_search_s, at, NONE, S)
+    assert mode == "lost" and np.allclose(lost.aim_enu_m, at + [0.0, S.lost_leg_m])
+    assert n[1] == pytest.approx(1.2 * 1.5) and n[0] == pytest.approx(0.0)
+    end = at + [0.0, S.lost_leg_m]
+    assert lost.navigate(S.lost_search_s + 5.0, end, NONE, S)[1] == "search"             # the leg's end
+    assert lost.navigate(2 * S.lost_search_s + 5.0 - 0.1, end, NONE, S)[1] == "search"
+    assert lost.navigate(2 * S.lost_search_s + 5.0, end, NONE, S)[1] == "lost"            # the next leg
+    assert np.allclose(lost.aim_enu_m, end + [0.0, S.lost_leg_m])
+
+
+def test_a_search_goes_on_in_place_when_the_target_was_still_or_legs_are_off():
+    for velocity, settings in ((np.zeros(2), S), (np.array([1.0, 0.0]), PlannerSettings(lost_leg_m=0.0))):
+        lost = LostFollower()
+        lost.observe(np.array([[5.0, 0.0]]), np.array([5.0, 0.0]), velocity)
+        at = lost.last_target_enu_m + settings.lost_extrapolate_s * velocity
+        for t in (0.0, settings.lost_search_s, 3 * settings.lost_search_s):
+            n, mode = lost.navigate(t, at, NONE, settings)
+            assert mode == "search" and np.allclose(n, 0.0)
+
+
 def test_a_new_target_ends_the_search_and_the_next_loss_aims_afresh():
     lost = LostFollower()
     lost.observe(np.array([[5.0, 0.0]]), np.array([5.0, 0.0]), np.zeros(2))
@@ -146,9 +172,20 @@ def test_regroup_is_bounded_in_time_and_followed_by_going_on():
     regroup_step(regroup, 0.0, [[-5.0, 0.0]])
     assert regroup_step(regroup, 1.0, []) is not None
     assert regroup_step(regroup, 1.0 + S.regroup_wait_s - 0.1, []) is not None
-    assert regroup_step(regroup, 1.0 + S.regroup_wait_s, []) is None            # time is up: go on
-    assert regroup_step(regroup, 1.0 + S.regroup_wait_s + S.regroup_cooldown_s - 0.1, []) is None
-    assert regroup_step(regroup, 1.0 + S.regroup_wait_s + S.regroup_cooldown_s, []) is not None
+    far = [[-12.0, 0.0]]                                                        # in view, not kept
+    assert regroup_step(regroup, 1.0 + S.regroup_wait_s, far) is None           # time is up: go on
+    assert regroup_step(regroup, 1.0 + S.regroup_wait_s + S.regroup_cooldown_s - 0.1, far) is None
+    assert regroup_step(regroup, 1.0 + S.regroup_wait_s + S.regroup_cooldown_s, far) is not None
+
+
+def test_a_regroup_that_ran_out_with_no_one_in_view_forgets_where_they_were():
+    regroup = Regroup()
+    regroup_step(regroup, 0.0, [[-5.0, 0.0]])
+    assert regroup_step(regroup, 1.0, []) is not None
+    assert regroup_step(regroup, 1.0 + S.regroup_wait_s, []) is None            # out of time, none in view
+    for t in (S.regroup_cooldown_s, 3 * S.regroup_cooldown_s):                  # no turning back to that spot
+        assert regroup_step(regroup, 1.0 + S.regroup_wait_s + t, []) is None
+    assert regroup_step(regroup, 100.0, [[-12.0, 0.0]]) is not None             # until it sees one again
 
 
 def test_regroup_never_waits_for_neighbours_it_has_never_seen():

@@ -6,7 +6,11 @@ it followed is then usually just behind a trunk, flying on towards the goal, and
 loses the swarm for good. This one aims at the target's last position, extrapolated along its last
 velocity for `lost_extrapolate_s` (the target was moving on), or at the centroid of the neighbours last
 seen when it never had a target, all in its local ENU frame (odometry needs no other reference). Once
-there, or after `lost_timeout_s`, it stops and searches: the pipeline turns it to look around.
+there, or after `lost_timeout_s`, it stops and searches: the pipeline turns it to look around. A search
+that finds no one within `lost_search_s` ends in a leg of `lost_leg_m` along the heading its target last
+flew, then another search: the swarm was flying on, and a follower that searched in place for the rest of
+the run stayed out of its detection range (`dense`, 4 informed, seed 8022: from 60 s to the timeout,
+24 m from the swarm).
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from pacnav_onboard.core.planning.navigation import uninformed_navigation
 from pacnav_onboard.config.settings import PlannerSettings
 
 FLYING, SEARCHING, HOLDING = "lost", "search", "hold"
+LEG_MIN_SPEED_M_S = 0.1   # a target last seen slower than this gives no heading to fly on along
 
 
 class LostFollower:
@@ -30,6 +35,7 @@ class LostFollower:
         self.aim_enu_m: np.ndarray | None = None
         self.lost_since_s: float | None = None
         self.searching = False
+        self.searching_since_s: float | None = None
 
     def observe(self, neighbours_enu_m: np.ndarray, target_enu_m: np.ndarray | None,
                 target_velocity_enu_m_s: np.ndarray | None) -> None:
@@ -63,12 +69,24 @@ class LostFollower:
                 self.aim_enu_m = self.last_target_enu_m + s.lost_extrapolate_s * self.last_target_velocity_enu_m_s
             else:
                 self.aim_enu_m = self.last_centroid_enu_m
-        if self.aim_enu_m is None or (not self.searching and (
-                t_s - self.lost_since_s >= s.lost_timeout_s
-                or float(np.hypot(*(self.aim_enu_m - position_enu_m))) <= s.lost_arrival_m)):
-            self.searching = True
+        if not self.searching and (self.aim_enu_m is None or t_s - self.lost_since_s >= s.lost_timeout_s
+                                   or float(np.hypot(*(self.aim_enu_m - position_enu_m))) <= s.lost_arrival_m):
+            self.searching, self.searching_since_s = True, t_s
+        if self.searching and t_s - self.searching_since_s >= s.lost_search_s:
+            leg = self._leg_enu_m(s.lost_leg_m)
+            if leg is None:
+                self.searching_since_s = t_s   # no heading known: search on
+            else:
+                self.aim_enu_m, self.lost_since_s, self.searching = position_enu_m + leg, t_s, False
         if self.searching:
             return np.zeros(2), SEARCHING
         n = uninformed_navigation(position_enu_m, self.aim_enu_m, neighbours_enu_m, s.navigation_gain, s.lookahead_m,
                                   s.safety_radius_m, s.proximity_radius_m)
         return n, FLYING
+
+    def _leg_enu_m(self, length_m: float) -> np.ndarray | None:
+        """The next leg: `length_m` along the last target's velocity, None when it was (nearly) still."""
+        speed = float(np.hypot(*self.last_target_velocity_enu_m_s))
+        if length_m <= 0.0 or speed < LEG_MIN_SPEED_M_S:
+            return None
+        return self.last_target_velocity_enu_m_s * (length_m / speed)

@@ -9,7 +9,11 @@ drone reacts before they vanish), it flies back towards where it last saw them a
 `regroup_wait_s`. The closer rejoin distance matters: a drone that turned round at the edge of the
 first one would only dither there, and followers do not pick a target whose path does not persist.
 A regroup that runs out of time is followed by at least `regroup_cooldown_s` of going on, so the
-drone reaches the goal in bounded time even when its followers are gone for good.
+drone reaches the goal in bounded time even when its followers are gone for good; if it ran out with
+no neighbour in view, the drone also forgets where they were, and regroups again only once it has seen
+one: it would otherwise turn back to the same spot after every cooldown, and an informed drone left
+behind by a swarm that flew on went back and forth there until the timeout (`dense`, 4 informed,
+seed 8026: 36 m from the goal from 30 s to 215 s).
 """
 
 from __future__ import annotations
@@ -58,6 +62,8 @@ class Regroup:
         if t_s - self.waiting_since_s >= s.regroup_wait_s:
             self.waiting_since_s = None
             self.going_until_s = t_s + s.regroup_cooldown_s
+            if not len(neighbours_enu_m):
+                self._last_seen_enu_m = None
             return None
         if s.regroup_return_speed_m_s == 0.0:
             return np.zeros(2)
