@@ -62,7 +62,7 @@ NONE = np.zeros((0, 2))
 
 def test_lost_follower_flies_to_the_extrapolated_last_target_then_searches():
     lost = LostFollower()
-    lost.observe(np.array([[5.0, 0.0]]), np.array([5.0, 0.0]), np.array([1.0, 0.0]))
+    lost.observe(P0, np.array([[5.0, 0.0]]), np.array([5.0, 0.0]), np.array([1.0, 0.0]))
     n, mode = lost.navigate(0.0, P0, NONE, S)
     assert mode == "lost"
     assert np.allclose(lost.aim_enu_m, [5.0 + S.lost_extrapolate_s, 0.0])
@@ -75,33 +75,37 @@ def test_lost_follower_flies_to_the_extrapolated_last_target_then_searches():
 
 def test_lost_follower_searches_where_it_is_after_the_timeout():
     lost = LostFollower()
-    lost.observe(np.array([[5.0, 0.0]]), np.array([5.0, 0.0]), np.zeros(2))
+    lost.observe(P0, np.array([[5.0, 0.0]]), np.array([5.0, 0.0]), np.zeros(2))
     assert lost.navigate(0.0, np.array([-20.0, 0.0]), NONE, S)[1] == "lost"
     assert lost.navigate(S.lost_timeout_s - 0.1, np.array([-20.0, 0.0]), NONE, S)[1] == "lost"
     assert lost.navigate(S.lost_timeout_s, np.array([-20.0, 0.0]), NONE, S)[1] == "search"
 
 
-def test_a_search_that_finds_no_one_ends_in_a_leg_along_the_last_heading_then_searches_again():
+def test_a_search_that_finds_no_one_ends_in_a_leg_the_way_the_swarm_took_it_then_searches_again():
     lost = LostFollower()
-    lost.observe(np.array([[5.0, 0.0]]), np.array([5.0, 0.0]), np.array([0.0, 2.0]))   # flying north
-    at = np.array([5.0, 4.0])                                        # on the aim (5, 0 + 2 s × 2 m/s)
+    lost.observe(np.array([0.0, -6.0]), np.array([[0.0, -2.0]]), np.array([0.0, -2.0]), np.array([1.0, 0.0]))
+    # followed from (0, -6) north to (0, 2): the target's last velocity (east) is one instant's, not the way
+    lost.observe(np.array([0.0, 2.0]), np.array([[5.0, 0.0]]), np.array([5.0, 0.0]), np.array([1.0, 0.0]))
+    at = np.array([5.0 + S.lost_extrapolate_s, 0.0])                 # on the aim
     assert lost.navigate(0.0, at, NONE, S)[1] == "search"
     assert lost.navigate(S.lost_search_s - 0.1, at, NONE, S)[1] == "search"
     n, mode = lost.navigate(S.lost_search_s, at, NONE, S)
-    assert mode == "lost" and np.allclose(lost.aim_enu_m, at + [0.0, S.lost_leg_m])
-    assert n[1] == pytest.approx(1.2 * 1.5) and n[0] == pytest.approx(0.0)
-    end = at + [0.0, S.lost_leg_m]
+    way = (at - [0.0, -6.0]) / np.hypot(*(at - [0.0, -6.0]))
+    assert mode == "lost" and np.allclose(lost.aim_enu_m, at + S.lost_leg_m * way)
+    assert np.allclose(n / np.hypot(*n), way) and np.hypot(*n) == pytest.approx(1.2 * 1.5)
+    end = lost.aim_enu_m
     assert lost.navigate(S.lost_search_s + 5.0, end, NONE, S)[1] == "search"             # the leg's end
     assert lost.navigate(2 * S.lost_search_s + 5.0 - 0.1, end, NONE, S)[1] == "search"
     assert lost.navigate(2 * S.lost_search_s + 5.0, end, NONE, S)[1] == "lost"            # the next leg
-    assert np.allclose(lost.aim_enu_m, end + [0.0, S.lost_leg_m])
+    way = (end - [0.0, -6.0]) / np.hypot(*(end - [0.0, -6.0]))
+    assert np.allclose(lost.aim_enu_m, end + S.lost_leg_m * way)
 
 
-def test_a_search_goes_on_in_place_when_the_target_was_still_or_legs_are_off():
-    for velocity, settings in ((np.zeros(2), S), (np.array([1.0, 0.0]), PlannerSettings(lost_leg_m=0.0))):
+def test_a_search_goes_on_in_place_when_the_follower_has_come_no_way_or_legs_are_off():
+    for start, settings in ((np.array([5.0, 1.0]), S), (np.array([-20.0, 0.0]), PlannerSettings(lost_leg_m=0.0))):
         lost = LostFollower()
-        lost.observe(np.array([[5.0, 0.0]]), np.array([5.0, 0.0]), velocity)
-        at = lost.last_target_enu_m + settings.lost_extrapolate_s * velocity
+        lost.observe(start, np.array([[5.0, 0.0]]), np.array([5.0, 0.0]), np.zeros(2))
+        at = np.array([5.0, 0.0])                                    # 1 m from where it first followed
         for t in (0.0, settings.lost_search_s, 3 * settings.lost_search_s):
             n, mode = lost.navigate(t, at, NONE, settings)
             assert mode == "search" and np.allclose(n, 0.0)
@@ -109,16 +113,16 @@ def test_a_search_goes_on_in_place_when_the_target_was_still_or_legs_are_off():
 
 def test_a_new_target_ends_the_search_and_the_next_loss_aims_afresh():
     lost = LostFollower()
-    lost.observe(np.array([[5.0, 0.0]]), np.array([5.0, 0.0]), np.zeros(2))
+    lost.observe(P0, np.array([[5.0, 0.0]]), np.array([5.0, 0.0]), np.zeros(2))
     lost.navigate(0.0, np.array([5.0, 0.0]), NONE, S)
-    lost.observe(np.array([[0.0, 9.0]]), np.array([0.0, 9.0]), np.zeros(2))
+    lost.observe(P0, np.array([[0.0, 9.0]]), np.array([0.0, 9.0]), np.zeros(2))
     n, mode = lost.navigate(30.0, P0, NONE, S)
     assert mode == "lost" and np.allclose(lost.aim_enu_m, [0.0, 9.0]) and n[1] > 1.0
 
 
 def test_lost_follower_without_a_target_aims_at_the_last_centroid_or_holds_while_it_sees_neighbours():
     lost = LostFollower()
-    lost.observe(np.array([[2.0, 2.0], [4.0, 2.0]]), None, None)
+    lost.observe(P0, np.array([[2.0, 2.0], [4.0, 2.0]]), None, None)
     n, mode = lost.navigate(0.0, P0, np.array([[2.0, 2.0], [4.0, 2.0]]), S)
     assert mode == "hold" and np.allclose(n, 0.0)               # taking off: histories still short
     n, mode = lost.navigate(0.5, P0, NONE, S)
@@ -130,7 +134,7 @@ def test_lost_follower_with_nothing_ever_seen_searches_until_it_has_seen_someone
     n, mode = lost.navigate(0.0, P0, NONE, S)
     assert mode == "search" and np.allclose(n, 0.0)
     seen = np.array([[6.0, 0.0]])
-    lost.observe(seen, None, None)
+    lost.observe(P0, seen, None, None)
     assert lost.navigate(0.1, P0, seen, S)[1] == "hold"
     n, mode = lost.navigate(0.2, P0, NONE, S)
     assert mode == "lost" and np.allclose(lost.aim_enu_m, [6.0, 0.0]) and n[0] > 1.0
@@ -292,6 +296,18 @@ def test_informed_drone_waits_for_followers_left_behind_and_the_faithful_one_fli
     assert wait.diagnostics.mode == "wait" and wait.command.velocity_enu_m_s[0] < -0.2   # back towards (−3, 0)
     assert going.diagnostics.mode == "informed"
     assert going.command.velocity_enu_m_s[0] == pytest.approx(0.3 * 1.2 * 1.5, rel=1e-3)  # V^m floor of eq. (5)
+
+
+def test_an_informed_drone_that_gave_up_on_its_followers_flies_on_unslowed():
+    pipeline = Pipeline(config([100.0, 0.0]))
+    fly(pipeline, lambda t: [[-3.0, 0.0, 2.0]], 2.0)
+    outs = fly(pipeline, nobody, S.regroup_wait_s + 2.0, start_s=2.0)   # the regroup runs out: none in view
+    last = outs[-1]
+    assert last.diagnostics.mode == "informed"
+    # eq. (5) gives V^m with no one in view (0.54 m/s); alone, the drone flies at the speed limit
+    assert last.command.velocity_enu_m_s[0] == pytest.approx(S.max_speed_m_s, rel=1e-3)
+    seen = fly(pipeline, lambda t: [[-9.0, 0.0, 2.0], [-9.0, 1.0, 2.0]], 2.0, start_s=4.0 + S.regroup_wait_s)[-1]
+    assert seen.command.velocity_enu_m_s[0] < 0.6   # followers in view again: eq. (5)'s slow-down (or a regroup)
 
 
 def test_informed_drone_is_pulled_towards_the_followers_it_sees():

@@ -97,6 +97,10 @@ def test_an_informed_drone_aims_at_the_goal():
                                 goal_enu_m=np.array([30.0, 40.0]), settings=PlannerSettings())
     decision = PacnavNavigator(PlannerSettings()).decide(context)
     assert decision.target_id is None and decision.target_enu_m.tolist() == [30.0, 40.0]
+    # alone (no neighbour in view, the regroup on): not slowed; the paper's drone flies at V^m, eq. (5)
+    assert decision.navigation_enu_m_s == pytest.approx(1.2 * 1.5 * np.array([0.6, 0.8]))
+    faithful = dataclasses.replace(context, settings=PlannerSettings(faithful=True))
+    decision = PacnavNavigator(faithful.settings).decide(faithful)
     assert decision.navigation_enu_m_s == pytest.approx(0.3 * 1.2 * 1.5 * np.array([0.6, 0.8]))
 
 

@@ -20,8 +20,10 @@ def trunk_at(bearing_rad, range_m, t_s=0.0):
 
 def test_avoidance_is_added_to_the_navigation_vector():
     """Informed, alone, goal to the east, a trunk 2.2 m to the north: n = V^m K^n · lookahead east
-    (eq. (5), no neighbours), c = K^c (1/1.2 − 1/1.5) south (pure repulsion: no previous command)."""
-    pipeline = Pipeline(from_mapping(OnboardConfig, {"mission": {"goal_enu_m": [50.0, 0.0]}}))
+    (eq. (5), no neighbours; without the regroup, which would not slow a drone alone), c = K^c (1/1.2 − 1/1.5)
+    south (pure repulsion: no previous command)."""
+    pipeline = Pipeline(from_mapping(OnboardConfig, {"mission": {"goal_enu_m": [50.0, 0.0]},
+                                                     "planner": {"informed_regroup": False}}))
     out = pipeline.step(HOVER, [], trunk_at(math.pi / 2, 2.2), 0.0)
     n_x, c_y = 0.3 * 1.2 * 1.5, -(1 / 1.2 - 1 / 1.5)
     assert out.diagnostics.navigation_enu_m_s == pytest.approx([n_x, 0.0])

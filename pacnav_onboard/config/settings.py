@@ -86,7 +86,7 @@ class PlannerSettings:
         10.0, "a lost follower that has searched this long without finding a target flies on a leg, s",
         gt=0, search=(3.0, 30.0))
     lost_leg_m: float = param(
-        10.0, "length of each leg along its last target's heading, m (0 = search where it is until found)",
+        10.0, "length of each leg the way the swarm took the follower so far, m (0 = search where it is until found)",
         ge=0, search=(0.0, 20.0))
     informed_regroup: bool = param(
         True, "improvement: an informed drone that leaves its neighbours behind waits or turns back for a while")

@@ -7,10 +7,11 @@ loses the swarm for good. This one aims at the target's last position, extrapola
 velocity for `lost_extrapolate_s` (the target was moving on), or at the centroid of the neighbours last
 seen when it never had a target, all in its local ENU frame (odometry needs no other reference). Once
 there, or after `lost_timeout_s`, it stops and searches: the pipeline turns it to look around. A search
-that finds no one within `lost_search_s` ends in a leg of `lost_leg_m` along the heading its target last
-flew, then another search: the swarm was flying on, and a follower that searched in place for the rest of
-the run stayed out of its detection range (`dense`, 4 informed, seed 8022: from 60 s to the timeout,
-24 m from the swarm).
+that finds no one within `lost_search_s` ends in a leg of `lost_leg_m` the way the swarm has taken the
+follower so far (from where it first had a target to where it is), then another search: the swarm flew
+on, and a follower that searched in place for the rest of the run stayed out of its detection range
+(`dense`, 4 informed, seed 8022: from 60 s to the timeout, 24 m from the swarm). The way so far, not the
+target's last velocity: that is one instant's, and legs along it took the same follower out of the forest.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pacnav_onboard.core.planning.navigation import uninformed_navigation
 from pacnav_onboard.config.settings import PlannerSettings
 
 FLYING, SEARCHING, HOLDING = "lost", "search", "hold"
-LEG_MIN_SPEED_M_S = 0.1   # a target last seen slower than this gives no heading to fly on along
+LEG_MIN_JOURNEY_M = 2.0   # a follower taken less far than this has no way to fly on along
 
 
 class LostFollower:
@@ -36,14 +37,17 @@ class LostFollower:
         self.lost_since_s: float | None = None
         self.searching = False
         self.searching_since_s: float | None = None
+        self.followed_from_enu_m: np.ndarray | None = None   # where it first had a target
 
-    def observe(self, neighbours_enu_m: np.ndarray, target_enu_m: np.ndarray | None,
+    def observe(self, position_enu_m: np.ndarray, neighbours_enu_m: np.ndarray, target_enu_m: np.ndarray | None,
                 target_velocity_enu_m_s: np.ndarray | None) -> None:
-        """Remember this tick's target (when there is one) and the centroid of the neighbours in view;
-        a target ends any search."""
+        """Remember this tick's target (when there is one), the centroid of the neighbours in view and,
+        at the first target, the drone's own position; a target ends any search."""
         if len(neighbours_enu_m):
             self._last_seen_enu_m = last_seen(neighbours_enu_m)
         if target_enu_m is not None:
+            if self.followed_from_enu_m is None:
+                self.followed_from_enu_m = np.array(position_enu_m, float)
             self.last_target_enu_m = np.array(target_enu_m, float)
             self.last_target_velocity_enu_m_s = np.array(target_velocity_enu_m_s, float)
             self.aim_enu_m, self.lost_since_s, self.searching = None, None, False
@@ -73,7 +77,7 @@ class LostFollower:
                                    or float(np.hypot(*(self.aim_enu_m - position_enu_m))) <= s.lost_arrival_m):
             self.searching, self.searching_since_s = True, t_s
         if self.searching and t_s - self.searching_since_s >= s.lost_search_s:
-            leg = self._leg_enu_m(s.lost_leg_m)
+            leg = self._leg_enu_m(position_enu_m, s.lost_leg_m)
             if leg is None:
                 self.searching_since_s = t_s   # no heading known: search on
             else:
@@ -84,9 +88,11 @@ class LostFollower:
                                   s.safety_radius_m, s.proximity_radius_m)
         return n, FLYING
 
-    def _leg_enu_m(self, length_m: float) -> np.ndarray | None:
-        """The next leg: `length_m` along the last target's velocity, None when it was (nearly) still."""
-        speed = float(np.hypot(*self.last_target_velocity_enu_m_s))
-        if length_m <= 0.0 or speed < LEG_MIN_SPEED_M_S:
+    def _leg_enu_m(self, position_enu_m: np.ndarray, length_m: float) -> np.ndarray | None:
+        """The next leg: `length_m` along the way from where the drone first had a target to where it is;
+        None when it has come less than LEG_MIN_JOURNEY_M (or legs are off)."""
+        if length_m <= 0.0 or self.followed_from_enu_m is None:
             return None
-        return self.last_target_velocity_enu_m_s * (length_m / speed)
+        way = position_enu_m - self.followed_from_enu_m
+        travelled = float(np.hypot(*way))
+        return None if travelled < LEG_MIN_JOURNEY_M else way * (length_m / travelled)

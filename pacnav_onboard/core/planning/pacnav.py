@@ -74,7 +74,11 @@ class PacnavNavigator:
             back = None if self.regroup is None else self.regroup.navigate(context.t_s, p, neighbours, distances, s)
             if back is not None:
                 return NavigationDecision(back, None, None, mode="wait")
-            slowdown = informed_slowdown(distances, s.proximity_radius_m, s.min_normalised_speed)
+            # With the regroup on, a drone that sees no one is alone by now (it turned back for them and
+            # gave up, or never saw any): eq. (5)'s V^m would hold it back for no one, and at V^m the trunks'
+            # repulsion held one in place until the timeout (`dense`, 4 informed, seed 8026)
+            alone = self.regroup is not None and not len(distances)
+            slowdown = 1.0 if alone else informed_slowdown(distances, s.proximity_radius_m, s.min_normalised_speed)
             n = informed_navigation(p, context.goal_enu_m, slowdown, s.navigation_gain, s.lookahead_m)
             if self.cohesion:
                 n = n + self._pull(p, neighbours, s.cohesion_informed_weight, s)
@@ -97,7 +101,7 @@ class PacnavNavigator:
             self.target_id = None
             if self.lost is None:
                 return NavigationDecision(np.zeros(2), None, None, candidate_report, mode="hold")
-            self.lost.observe(neighbours, None, None)
+            self.lost.observe(p, neighbours, None, None)
             n, mode = self.lost.navigate(context.t_s, p, neighbours, s)
             return NavigationDecision(n, None, self.lost.aim_enu_m, candidate_report, mode=mode)
 
@@ -109,7 +113,7 @@ class PacnavNavigator:
         if self.cohesion:
             n = n + self._pull(p, neighbours, s.cohesion_follower_weight, s, steer_only_along_enu=n)
         if self.lost is not None:
-            self.lost.observe(neighbours, neighbours[row], context.tracks.velocity_enu_m_s[row, :2])
+            self.lost.observe(p, neighbours, neighbours[row], context.tracks.velocity_enu_m_s[row, :2])
         self.target_id = chosen
         self.previous_target_enu_m = target
         return NavigationDecision(n, chosen, target, candidate_report, mode="follow")
