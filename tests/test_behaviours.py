@@ -14,6 +14,7 @@ from pacnav_onboard.core.planning.cohesion import cohesion_pull
 from pacnav_onboard.core.planning.heading_search import search_yaw, wrap_angle
 from pacnav_onboard.core.planning.lost_follower import LostFollower
 from pacnav_onboard.core.planning.regroup import Regroup
+from pacnav_onboard.core.planning.stall import Stall
 
 P0 = np.zeros(2)
 DT = 0.05
@@ -299,7 +300,7 @@ def test_informed_drone_waits_for_followers_left_behind_and_the_faithful_one_fli
 
 
 def test_an_informed_drone_that_gave_up_on_its_followers_flies_on_unslowed():
-    pipeline = Pipeline(config([100.0, 0.0]))
+    pipeline = Pipeline(config([100.0, 0.0], stall_escape=False))   # it hovers here: no stall to escape
     fly(pipeline, lambda t: [[-3.0, 0.0, 2.0]], 2.0)
     outs = fly(pipeline, nobody, S.regroup_wait_s + 2.0, start_s=2.0)   # the regroup runs out: none in view
     last = outs[-1]
@@ -308,6 +309,27 @@ def test_an_informed_drone_that_gave_up_on_its_followers_flies_on_unslowed():
     assert last.command.velocity_enu_m_s[0] == pytest.approx(S.max_speed_m_s, rel=1e-3)
     seen = fly(pipeline, lambda t: [[-9.0, 0.0, 2.0], [-9.0, 1.0, 2.0]], 2.0, start_s=4.0 + S.regroup_wait_s)[-1]
     assert seen.command.velocity_enu_m_s[0] < 0.6   # followers in view again: eq. (5)'s slow-down (or a regroup)
+
+
+def test_a_drone_is_stalled_once_it_has_stayed_near_one_point_for_the_window():
+    stall = Stall()
+    assert not stall.stalled(0.0, P0, S)
+    assert not stall.stalled(S.stall_window_s - 0.1, np.array([0.9 * S.stall_distance_m, 0.0]), S)
+    assert stall.stalled(S.stall_window_s, np.array([0.0, 0.9 * S.stall_distance_m]), S)
+    assert not stall.stalled(S.stall_window_s + 0.1, np.array([1.1 * S.stall_distance_m, 0.0]), S)   # it left
+    assert not stall.stalled(2 * S.stall_window_s, np.array([1.1 * S.stall_distance_m, 0.0]), S)
+    assert stall.stalled(2 * S.stall_window_s + 0.1, np.array([1.1 * S.stall_distance_m, 0.0]), S)
+
+
+def test_an_informed_drone_held_in_place_flies_unslowed_and_the_faithful_one_at_v_m():
+    two_far = lambda t: [[-9.0, 0.0, 2.0], [-9.0, 1.0, 2.0]]   # kept (within 10 m), far enough for V^m
+    new, old = Pipeline(config([100.0, 0.0])), Pipeline(config([100.0, 0.0], faithful=True))
+    early_new, late_new = (fly(new, two_far, S.stall_window_s + 1.0)[k] for k in (40, -1))
+    late_old = fly(old, two_far, S.stall_window_s + 1.0)[-1]
+    v_m = 0.3 * 1.2 * 1.5   # V^m K^n · look-ahead, eq. (5)
+    assert early_new.command.velocity_enu_m_s[0] == pytest.approx(v_m, rel=1e-3)   # 2 s in: not yet stalled
+    assert late_new.command.velocity_enu_m_s[0] == pytest.approx(S.max_speed_m_s, rel=1e-3)
+    assert late_old.command.velocity_enu_m_s[0] == pytest.approx(v_m, rel=1e-3)
 
 
 def test_informed_drone_is_pulled_towards_the_followers_it_sees():

@@ -107,6 +107,12 @@ class PlannerSettings:
     regroup_return_speed_m_s: float = param(
         0.5, "speed back towards where the neighbours were last seen while regrouping (0 = stop and wait), m/s",
         ge=0, search=(0.0, 1.0))
+    stall_escape: bool = param(
+        True, "improvement: an informed drone held in place by trunks for stall_window_s flies unslowed by eq. (5)")
+    stall_window_s: float = param(
+        5.0, "a drone within stall_distance_m of one point for this long is stalled, s", gt=0, search=(2.0, 15.0))
+    stall_distance_m: float = param(
+        1.0, "a stalled drone is one that has not left this distance of a point, m", gt=0, search=(0.3, 3.0))
     detour: bool = param(
         True, "improvement: turn PACNav's n to the nearest direction the scan shows clear for detour_lookahead_m")
     detour_lookahead_m: float = param(

@@ -14,6 +14,7 @@ from pacnav_onboard.core.planning.navigator import NavigationContext, Navigation
 from pacnav_onboard.core.planning.path_history import PathHistories
 from pacnav_onboard.core.planning.path_metrics import PathSteps, path_persistence, path_similarity, path_steps, path_straightness
 from pacnav_onboard.core.planning.regroup import Regroup
+from pacnav_onboard.core.planning.stall import Stall
 from pacnav_onboard.config.settings import PlannerSettings
 from pacnav_onboard.core.planning.target_selection import CandidateInputs, choose_target
 
@@ -45,6 +46,7 @@ class PacnavNavigator:
         self.cohesion = settings.cohesion and not settings.faithful
         self.lost = LostFollower() if settings.lost_follower and not settings.faithful else None
         self.regroup = Regroup() if settings.informed_regroup and not settings.faithful else None
+        self.stall = Stall() if settings.stall_escape and not settings.faithful else None
         self.target_id: int | None = None
         self.previous_target_enu_m: np.ndarray | None = None
         self._metrics_key: tuple | None = None
@@ -78,7 +80,9 @@ class PacnavNavigator:
             # gave up, or never saw any): eq. (5)'s V^m would hold it back for no one, and at V^m the trunks'
             # repulsion held one in place until the timeout (`dense`, 4 informed, seed 8026)
             alone = self.regroup is not None and not len(distances)
-            slowdown = 1.0 if alone else informed_slowdown(distances, s.proximity_radius_m, s.min_normalised_speed)
+            stalled = self.stall is not None and self.stall.stalled(context.t_s, p, s)
+            slowdown = (1.0 if alone or stalled
+                        else informed_slowdown(distances, s.proximity_radius_m, s.min_normalised_speed))
             n = informed_navigation(p, context.goal_enu_m, slowdown, s.navigation_gain, s.lookahead_m)
             if self.cohesion:
                 n = n + self._pull(p, neighbours, s.cohesion_informed_weight, s)
