@@ -149,12 +149,15 @@ def plot_replay(results: list[DroneReplay], path: Path) -> Path:
         t = np.array(r.times_s)
         top.plot(t, r.difference_m_s(), color=colour, linewidth=1, label=r.uav)
         same = np.array([a == b for a, b in zip(r.recorded_targets, r.replayed_targets)], bool)
-        bottom.plot(t, np.where(same, np.nan, [np.nan if x is None else x for x in r.replayed_targets]), ".",
+        # a replayed step with no target at all is drawn at 0, which no track id takes
+        bottom.plot(t, np.where(same, np.nan, [0 if x is None else x for x in r.replayed_targets]), ".",
                     color=colour, markersize=2)
-    top.set_ylabel("|replayed − recorded| horizontal command (m/s)")
+    top.set_title("replayed against recorded: horizontal command difference, and the target where it differs")
+    top.set_ylabel("command difference (m/s)")
     top.legend(fontsize=7, ncol=4)
     top.grid(alpha=0.3)
-    bottom.set_ylabel("replayed target id where it differs")
+    bottom.set_ylabel("replayed target id (0: none)")
+    bottom.yaxis.get_major_locator().set_params(integer=True)
     bottom.set_xlabel("time (s)")
     bottom.grid(alpha=0.3)
     fig.savefig(path, dpi=100)

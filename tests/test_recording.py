@@ -186,10 +186,12 @@ def test_a_recorded_run_replays_bit_identically(sim_recording):
     assert report(results)[-1] == f"identical: {steps * len(results)} of {steps * len(results)} commands"
 
 
-def test_a_replay_with_another_switching_margin_reports_the_differences(sim_recording, tmp_path):
+def test_a_replay_with_another_proximity_radius_reports_the_differences(sim_recording, tmp_path):
+    # R^f decides who is a target candidate (and how much eq. (5) slows the informed drone): in this
+    # short flight, unlike the switching margin, it changes whom the followers pick
     _, recording = sim_recording
-    results = replay(recording, recording.uavs(), {"planner": {"switching_margin": 0.0}}, tmp_path / "replay.mcap")
-    assert all(r.config.planner.switching_margin == 0.0 for r in results)
+    results = replay(recording, recording.uavs(), {"planner": {"proximity_radius_m": 2.0}}, tmp_path / "replay.mcap")
+    assert all(r.config.planner.proximity_radius_m == 2.0 for r in results)
     assert sum(r.target_differences() for r in results) > 0
     assert sum(r.identical for r in results) < sum(r.steps for r in results)
     lines = report(results)
