@@ -6,6 +6,8 @@ mean fraction of drones that arrived, the failed runs per class (`sim_bridge.met
 median time to goal over the successful runs, collisions and the minimum separation; each cell's
 metrics JSON is kept in --out, and --reuse skips cells already there (a long grid can resume, and a
 subset chosen with --scenarios/--informed/--controllers can be re-run without --reuse).
+With pacnav and a baseline among the controllers it also prints, per cell, PACNav against each
+baseline on the same seeds (`sim_bridge.metrics.compare_paired`).
 
     .venv/bin/python benchmarks/results_table.py [--runs R] [--workers W] [--seed S] [--out DIR] [--reuse]
         [--scenarios NAME ...] [--informed K ...] [--controllers NAME ...]
@@ -21,7 +23,7 @@ import time
 from pathlib import Path
 
 from pacnav_onboard.core.planning.navigators import NAVIGATORS
-from sim_bridge.metrics import FAILURE_CLASSES, METRICS_KEYS
+from sim_bridge.metrics import FAILURE_CLASSES, METRICS_KEYS, compare_paired
 from sim_bridge.executor import run_batch
 from sim_bridge.scenario import load_scenario
 
@@ -83,11 +85,28 @@ def main() -> None:
              "| scenario | drones | informed | controller | success [95 % CI] | drones arrived | failed: "
              f"{' / '.join(FAILURE_CLASSES)} | median time to goal | collisions UAV–UAV / UAV–tree | min separation |",
              "|---|---:|---:|---|---|---:|---:|---:|---:|---:|"]
-    for scenario_name in args.scenarios:
-        for informed in args.informed:
-            for controller in args.controllers:
-                lines.append(row(scenario_name, informed, cell(scenario_name, informed, controller, args)))
+    cells = {(s, k, c): cell(s, k, c, args)
+             for s in args.scenarios for k in args.informed for c in args.controllers}
+    lines += [row(s, k, metrics) for (s, k, _), metrics in cells.items()]
+    baselines = [c for c in args.controllers if c != "pacnav"]
+    if "pacnav" in args.controllers and baselines:
+        lines += ["", "PACNav against each baseline on the same seeds (level/ahead/behind: Wilson intervals; "
+                  "McNemar: exact, on the seeds only one brought in)", "",
+                  "| scenario | informed | against | seeds only PACNav / only it | McNemar p | PACNav is | "
+                  "both arrived: PACNav sooner / later | median difference in time to goal |",
+                  "|---|---:|---|---:|---:|---|---:|---:|"]
+        for s in args.scenarios:
+            for k in args.informed:
+                for c in baselines:
+                    lines.append(paired_row(s, k, c, compare_paired(cells[s, k, "pacnav"]["per_run"],
+                                                                    cells[s, k, c]["per_run"])))
     print("\n".join(lines))
+
+
+def paired_row(scenario_name: str, informed: int, baseline: str, p) -> str:
+    median = "–" if p.median_difference_s is None else f"{p.median_difference_s:+.0f} s"
+    return (f"| {scenario_name} | {informed} | {baseline} | {len(p.only_a)} / {len(p.only_b)} | {p.mcnemar_p:.2f} | "
+            f"{p.verdict} | {p.a_sooner} / {p.b_sooner} | {median} |")
 
 
 if __name__ == "__main__":

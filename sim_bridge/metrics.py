@@ -20,6 +20,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 from scipy.cluster.hierarchy import fcluster, linkage
+from scipy.stats import binomtest
 
 from pacnav_onboard.core.compiled import kernel
 
@@ -138,6 +139,39 @@ def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tu
     centre = (p + z * z / (2 * trials)) / denominator
     half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denominator
     return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+@dataclass(frozen=True)
+class PairedComparison:
+    """Two controllers' runs on the same seeds (`compare_paired`): A against B."""
+
+    seeds: int                    # seeds both flew
+    only_a: tuple[int, ...]       # seeds whose whole swarm arrived with A only
+    only_b: tuple[int, ...]
+    mcnemar_p: float              # exact McNemar: two-sided binomial test on the discordant seeds
+    verdict: str                  # "ahead", "behind" or "level": A's Wilson interval against B's
+    a_sooner: int                 # seeds where both arrived, A sooner
+    b_sooner: int
+    median_difference_s: float | None   # median over those seeds of A's time to goal minus B's
+
+
+def compare_paired(a_runs: Sequence[Mapping], b_runs: Sequence[Mapping]) -> PairedComparison:
+    """Compare two lists of per-run metrics (`per_run` of the metrics JSON) seed by seed. The verdict
+    follows this project's rule: a success rate is ahead or behind only when the two Wilson 95 %
+    intervals do not overlap; McNemar's p is given beside it (the paired test, more sensitive)."""
+    a = {r["seed"]: r for r in a_runs}
+    b = {r["seed"]: r for r in b_runs}
+    seeds = sorted(a.keys() & b.keys())
+    only_a = tuple(s for s in seeds if a[s]["success"] and not b[s]["success"])
+    only_b = tuple(s for s in seeds if b[s]["success"] and not a[s]["success"])
+    discordant = len(only_a) + len(only_b)
+    p = binomtest(len(only_a), discordant).pvalue if discordant else 1.0
+    (a_lo, a_hi), (b_lo, b_hi) = (wilson_interval(sum(runs[s]["success"] for s in seeds), len(seeds))
+                                  for runs in (a, b))
+    verdict = "ahead" if a_lo > b_hi else "behind" if a_hi < b_lo else "level"
+    both = [a[s]["time_to_goal_s"] - b[s]["time_to_goal_s"] for s in seeds if a[s]["success"] and b[s]["success"]]
+    return PairedComparison(len(seeds), only_a, only_b, float(p), verdict, sum(d < 0 for d in both),
+                            sum(d > 0 for d in both), float(np.median(both)) if both else None)
 
 
 def rising_edges(active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,6 +1,6 @@
 """Metrics on hand-made trajectories: collisions (onsets), arrival (of the swarm and per drone),
 separation, clearance, the failure classes at their thresholds, who followed whom, and the batch metrics
-JSON with every docs/design.md §7 key; Wilson interval numbers."""
+JSON with every docs/design.md §7 key; Wilson interval numbers; two controllers compared seed by seed."""
 
 import dataclasses
 import json
@@ -10,7 +10,7 @@ import pytest
 
 from sim_bridge.metrics import (
     METRICS_KEYS, PER_RUN_KEYS, SCHEMA_VERSION, STUCK_WINDOW_S, RunOutcome, RunSummary, analyse_run, arrival_time,
-    classify_failure, describe_runs, followed_drones, group_count, path_speeds_m_s, rising_edges, separation_series,
+    classify_failure, compare_paired, describe_runs, followed_drones, group_count, path_speeds_m_s, rising_edges, separation_series,
     summarize, wilson_interval,
 )
 from sim_bridge.world import Forest
@@ -29,6 +29,30 @@ def test_wilson_interval_numbers(k, n, lo, hi):
 
 def test_wilson_without_trials_is_uninformative():
     assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def runs(successes: dict[int, bool], time_s: float) -> list[dict]:
+    return [{"seed": s, "success": ok, "time_to_goal_s": time_s if ok else None} for s, ok in successes.items()]
+
+
+def test_a_paired_comparison_counts_the_discordant_seeds_and_judges_by_the_intervals():
+    a = runs({s: s != 3 for s in range(50)}, 80.0)           # 49 of 50
+    b = runs({s: s < 30 for s in range(50)}, 60.0)           # 30 of 50
+    p = compare_paired(a, b)
+    assert p.seeds == 50 and p.only_a == tuple(range(30, 50)) and p.only_b == (3,)
+    assert p.mcnemar_p == pytest.approx(2 * 22 / 2 ** 21)   # two-sided exact: 20 against 1 of 21
+    assert p.verdict == "ahead" and compare_paired(b, a).verdict == "behind"
+    assert (p.a_sooner, p.b_sooner, p.median_difference_s) == (0, 29, 20.0)
+
+
+def test_a_difference_inside_the_intervals_is_level_and_only_common_seeds_count():
+    a = runs({s: s >= 5 for s in range(50)}, 70.0)           # 45 of 50
+    b = runs({s: s >= 8 for s in range(60)}, 75.0)           # 42 of the same 50, and 10 seeds A never flew
+    p = compare_paired(a, b)
+    assert p.seeds == 50 and p.only_a == (5, 6, 7) and p.only_b == ()
+    assert p.verdict == "level" and p.mcnemar_p == pytest.approx(0.25)
+    assert (p.a_sooner, p.b_sooner, p.median_difference_s) == (42, 0, -5.0)
+    assert compare_paired(a, a).mcnemar_p == 1.0 and compare_paired(a, a).median_difference_s == 0.0
 
 
 def test_rising_edges_count_onsets_only():
