@@ -109,14 +109,19 @@ def _value(value: Any) -> str:
     return f"{value:g}" if isinstance(value, float) else str(value)
 
 
+def _failures(counts: dict) -> str:
+    """`stragglers 3, split 1`: the failed runs of a cell per class, "-" when none failed."""
+    return ", ".join(f"{c} {n}" for c, n in counts.items() if n) or "-"
+
+
 def table(metrics: Sequence[dict], axes: Sequence[Axis]) -> str:
     """Markdown: one row per cell, success with its Wilson 95 % interval, time to goal of the successful
-    runs, collisions and the drones that arrived."""
+    runs, collisions, the drones that arrived and the failed runs by class (`metrics.FAILURE_CLASSES`)."""
     keys = [a.key for a in axes]
     fraction = COUNT in keys and INFORMED in keys
     head = keys + (["informed fraction"] if fraction else []) + [
         "runs", "success [95 % CI]", "time to goal median (p90)", "collisions UAV-UAV / UAV-tree",
-        "drones arrived"]
+        "drones arrived", "failures"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(keys) + "---:|" * (len(head) - len(keys))]
     for m in metrics:
         o = m["overrides"]
@@ -127,7 +132,7 @@ def table(metrics: Sequence[dict], axes: Sequence[Axis]) -> str:
             runs, f"{m['success_rate']:.0%} [{lo:.0%}, {hi:.0%}]" if m["runs"] else "-",
             f"{ttg['median']:.1f} s ({ttg['p90']:.1f} s)" if ttg else "-",
             f"{m['collisions']['uav_uav']} / {m['collisions']['uav_tree']}",
-            f"{m['arrived_fraction']:.0%}" if m["runs"] else "-"]
+            f"{m['arrived_fraction']:.0%}" if m["runs"] else "-", _failures(m["failures"])]
         lines.append("| " + " | ".join(cols) + " |")
     return "\n".join(lines) + "\n"
 

@@ -136,6 +136,18 @@ def test_set_values_are_read_as_toml_and_a_bad_one_is_named():
         sweep.sweep_episodes(tiny(), axes, 1, 0, None, OnboardConfig())
 
 
+def test_the_sweep_table_counts_each_cells_failed_runs_by_class():
+    cell = {"overrides": {"swarm.count": 50}, "runs": 4, "runs_planned": 4, "success_rate": 0.25,
+            "success_ci95": [0.05, 0.7], "time_to_goal_s": {"median": 90.0, "p90": 90.0},
+            "collisions": {"uav_uav": 0, "uav_tree": 0}, "arrived_fraction": 0.8,
+            "failures": {"collision": 0, "stragglers": 2, "split": 0, "stuck": 0, "timeout_moving": 1}}
+    passed = {**cell, "success_rate": 1.0, "failures": dict.fromkeys(cell["failures"], 0)}
+    lines = sweep.table([cell, passed], [sweep.parse_axis("swarm.count=50")]).splitlines()
+    assert lines[0].endswith("| drones arrived | failures |")
+    assert lines[2].endswith("| 80% | stragglers 2, timeout_moving 1 |")
+    assert lines[3].endswith("| 80% | - |")
+
+
 def test_a_sweep_flies_every_combination_writes_table_and_curves_and_resumes(tmp_path, capsys):
     scenario, out = tiny_file(tmp_path), tmp_path / "sweep"
     args = ["sweep", "--scenario", str(scenario), "--set", "swarm.count=2,3", "--set", "swarm.informed=1,2",
