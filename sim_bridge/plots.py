@@ -4,7 +4,8 @@ Left: the forest, every drone's trajectory named at its end (informed drones dra
 at the start; the end marker filled if the drone arrived, hollow if not), the goal and its arrival
 circle, collision marks, and who followed whom at a few instants (an arrow from each follower to the
 drone it followed, `RunResult.followed`). Beside it, outside the arena, a legend naming every drone
-with its arrival time, and one explaining the symbols. The title says how the run ended and how many
+with its arrival time (above LEGEND_MAX_DRONES drones: the informed ones, and one line summing up the
+others, which are then not named at their path ends either), and one explaining the symbols. The title says how the run ended and how many
 drones arrived. Right: each drone's distance to the goal and the swarm's minimum separation over time,
 with the body-contact line and the collision times.
 """
@@ -28,6 +29,7 @@ from .world import uav_name  # noqa: E402
 
 
 FOLLOW_INSTANTS = (0.2, 0.4, 0.6, 0.8)   # fractions of the run at which the arrows are drawn
+LEGEND_MAX_DRONES = 20                   # a legend line per drone fits the figure's height up to about this
 
 
 def _outcome_text(result: RunResult) -> str:
@@ -41,6 +43,14 @@ def _outcome_text(result: RunResult) -> str:
         head = f"failed ({o.failure}): {arrived} within {result.sim_time_s:.0f} s"
     return (f"{result.scenario} · {result.controller} · seed {result.seed}\n{head} · "
             f"collisions {o.uav_uav} UAV–UAV, {o.uav_tree} UAV–tree")
+
+
+def _others_label(result: RunResult, others: np.ndarray) -> str:
+    """One legend line for the uninformed drones of a large swarm: how many arrived, and when."""
+    times = [result.outcome.arrival_times_s[i] for i in others] if result.outcome.arrival_times_s else []
+    arrived = [t for t in times if t is not None]
+    when = f" (at {min(arrived):.0f}–{max(arrived):.0f} s)" if arrived else ""
+    return f"{len(others)} uninformed drones: {len(arrived)} arrived{when}"
 
 
 def _drone_label(result: RunResult, i: int) -> str:
@@ -93,17 +103,26 @@ def run_figure(result: RunResult) -> plt.Figure:
     ax.add_patch(Circle(world.goal_m, result.arrival_radius_m, fill=False, linestyle="--", color="green",
                         label=f"arrival radius {result.arrival_radius_m:.1f} m"))
     ax.plot(*world.goal_m, marker="*", markersize=18, color="green", linestyle="none", label="goal")
-    drones = []
+    drones, paths = [], []     # the drones' legend; every drone's path
+    named = n <= LEGEND_MAX_DRONES
     for i in range(n):
         informed = bool(world.informed[i])
         line, = ax.plot(positions[:, i, 0], positions[:, i, 1], color=colours[i], linewidth=2.4 if informed else 1.0,
                         marker="*" if informed else "o", markevery=[0], markersize=11 if informed else 4,
                         markeredgecolor="black", markeredgewidth=0.6, label=_drone_label(result, i))
-        drones.append(line)
+        paths.append(line)
+        if named or informed:
+            drones.append(line)
         ax.plot(*positions[-1, i], marker="s", markersize=6, color=colours[i], linestyle="none",
                 markerfacecolor=colours[i] if arrived[i] else "white", markeredgewidth=1.5)
-        ax.annotate(uav_name(i), positions[-1, i], xytext=(4, 4), textcoords="offset points", fontsize=7,
-                    color="black", zorder=6, bbox=dict(boxstyle="round,pad=0.1", fc=colours[i], alpha=0.5, lw=0))
+        if named or informed:
+                    ax.annotate(uav_name(i), positions[-1, i], xytext=(4, 4), textcoords="offset points", fontsize=7,
+                            color="black", zorder=6, bbox=dict(boxstyle="round,pad=0.1", fc=colours[i], alpha=0.5,
+                                                               lw=0))
+    if not named:
+        others = np.flatnonzero(~np.asarray(world.informed, dtype=bool))
+        line, = ax.plot([], [], color="grey", linewidth=1.0, label=_others_label(result, others))
+        drones.append(line)
     ax.plot([], [], color="grey", linewidth=2.4, marker="*", markersize=10, markeredgecolor="black",
             label="informed drone (knows the goal), start ★")
     ax.plot([], [], color="grey", linewidth=1.0, marker="o", markersize=4, markeredgecolor="black",
@@ -131,7 +150,7 @@ def run_figure(result: RunResult) -> plt.Figure:
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
     ax.set_title(_outcome_text(result), fontsize=10)
-    symbols = [h for h in ax.get_legend_handles_labels()[0] if h not in drones]
+    symbols = [h for h in ax.get_legend_handles_labels()[0] if h not in drones and h not in paths]
     ax.add_artist(ax.legend(handles=drones, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,
                             title="drones (trunks: brown)", title_fontsize=8, borderaxespad=0))
     ax.legend(handles=symbols, loc="lower left", bbox_to_anchor=(1.01, 0.0), fontsize=8, borderaxespad=0)

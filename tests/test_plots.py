@@ -43,3 +43,26 @@ def test_every_drone_is_named_with_its_arrival_and_the_title_counts_the_arrived(
             assert legend.get_window_extent().x0 >= box.x1 - 1   # beside the arena, not over it
     finally:
         plt.close(fig)
+
+
+def test_a_large_swarm_names_its_informed_drones_and_sums_up_the_others():
+    scenario = load_scenario(ROOT / "config" / "scenarios" / "small.toml")
+    large = dataclasses.replace(scenario, swarm=dataclasses.replace(scenario.swarm, count=30, informed=2),
+                                run=dataclasses.replace(scenario.run, timeout_s=2.0))
+    result = run_episode(large, 0)
+    informed = [f"uav{i + 1}" for i in range(30) if result.world.informed[i]]
+    times = [t for t, i in zip(result.outcome.arrival_times_s, result.world.informed) if not i and t is not None]
+    assert 0 < len(times) < 28      # some arrived (a wide arrival circle) and some did not, in 2 s
+    fig = run_figure(result)
+    try:
+        arena = fig.axes[0]
+        drones, symbols = arena.artists[0], arena.get_legend()
+        names = [t.get_text() for t in drones.get_texts()]
+        assert [n.split(":")[0] for n in names[:-1]] == [f"{name} (informed)" for name in informed]
+        assert names[-1] == f"28 uninformed drones: {len(times)} arrived (at {min(times):.0f}–{max(times):.0f} s)"
+        assert {t.get_text() for t in arena.texts if t.get_text().startswith("uav")} == set(informed)
+        assert not any(t.get_text().startswith("uav") for t in symbols.get_texts())
+        fig.canvas.draw()
+        assert drones.get_window_extent().y0 > symbols.get_window_extent().y1   # the two legends do not overlap
+    finally:
+        plt.close(fig)
