@@ -29,7 +29,7 @@ from .world import uav_name  # noqa: E402
 
 
 FOLLOW_INSTANTS = (0.2, 0.4, 0.6, 0.8)   # fractions of the run at which the arrows are drawn
-LEGEND_MAX_DRONES = 20                   # a legend line per drone fits the figure's height up to about this
+LEGEND_MAX_DRONES = 12                   # a legend line per drone fits beside the symbols up to about this
 
 
 def _outcome_text(result: RunResult) -> str:

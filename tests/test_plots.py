@@ -7,7 +7,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import pytest
 
-from sim_bridge.plots import run_figure
+from sim_bridge.plots import LEGEND_MAX_DRONES, run_figure
 from sim_bridge.runner import run_episode
 from sim_bridge.scenario import load_scenario
 
@@ -64,5 +64,21 @@ def test_a_large_swarm_names_its_informed_drones_and_sums_up_the_others():
         assert not any(t.get_text().startswith("uav") for t in symbols.get_texts())
         fig.canvas.draw()
         assert drones.get_window_extent().y0 > symbols.get_window_extent().y1   # the two legends do not overlap
+    finally:
+        plt.close(fig)
+
+
+def test_up_to_the_limit_every_drone_is_named_and_the_legends_do_not_overlap():
+    scenario = load_scenario(ROOT / "config" / "scenarios" / "small.toml")
+    n = LEGEND_MAX_DRONES
+    crowd = dataclasses.replace(scenario, swarm=dataclasses.replace(scenario.swarm, count=n, informed=2),
+                                run=dataclasses.replace(scenario.run, timeout_s=1.0))
+    fig = run_figure(run_episode(crowd, 0))
+    try:
+        arena = fig.axes[0]
+        drones, symbols = arena.artists[0], arena.get_legend()
+        assert [t.get_text().split(" ")[0].rstrip(":") for t in drones.get_texts()] == [f"uav{i + 1}" for i in range(n)]
+        fig.canvas.draw()
+        assert drones.get_window_extent().y0 > symbols.get_window_extent().y1
     finally:
         plt.close(fig)
