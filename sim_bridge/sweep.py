@@ -12,6 +12,7 @@ informed fraction, one curve per swarm size.
 from __future__ import annotations
 
 import itertools
+import math
 import json
 import tomllib
 from dataclasses import dataclass
@@ -27,6 +28,7 @@ from .scenario import Scenario, scenario_from_mapping
 
 Overrides = tuple[tuple[str, Any], ...]
 COUNT, INFORMED = "swarm.count", "swarm.informed"
+LOG_AXIS_RATIO = 8.0     # an x axis whose largest value is at least this many times its smallest is drawn log
 
 
 @dataclass(frozen=True)
@@ -146,18 +148,26 @@ def _curves(ax, metrics: Sequence[dict], x_of, group_of, xlabel: str) -> None:
     xs = sorted({x_of(m["overrides"]) for m in metrics}, key=lambda v: (not isinstance(v, (int, float)), v))
     numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in xs)
     position = (lambda v: v) if numeric else {v: i for i, v in enumerate(xs)}.__getitem__
+    # Swarm sizes such as 5 … 100 read best on a log axis (equal steps for equal ratios).
+    log_x = numeric and min(xs) > 0 and max(xs) / min(xs) >= LOG_AXIS_RATIO
     # Curves at the same point (e.g. several at 100 %) are drawn slightly apart, so none hides another.
     span = (max(map(position, xs)) - min(map(position, xs))) or 1.0
     for g, (label, cell) in enumerate(groups.items()):
         cell = sorted(cell, key=lambda m: position(x_of(m["overrides"])))
-        dodge = (g - (len(groups) - 1) / 2) * 0.012 * span
-        x = [position(x_of(m["overrides"])) + dodge for m in cell]
+        shift = (g - (len(groups) - 1) / 2) * 0.012
+        x = [position(x_of(m["overrides"])) * (1.0 + 2 * shift) if log_x else position(x_of(m["overrides"])) + shift * span
+             for m in cell]
         y = [m["success_rate"] for m in cell]
         err = [[m["success_rate"] - m["success_ci95"][0] for m in cell],
                [m["success_ci95"][1] - m["success_rate"] for m in cell]]
         ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=label)
     if not numeric:
         ax.set_xticks(range(len(xs)), [_value(v) for v in xs])
+    elif log_x:
+        ax.set_xscale("log")
+        ticks = xs if len(xs) <= 6 else _one_two_five(min(xs), max(xs))   # many values: their labels would collide
+        ax.set_xticks(ticks, [_value(v) for v in ticks])
+        ax.minorticks_off()
     ax.set_xlabel(xlabel)
     ax.set_ylabel("success rate (Wilson 95 % interval)")
     ax.set_ylim(-0.03, 1.03)
@@ -165,9 +175,26 @@ def _curves(ax, metrics: Sequence[dict], x_of, group_of, xlabel: str) -> None:
     ax.legend(fontsize="small")
 
 
+def _one_two_five(lo: float, hi: float) -> list[float]:
+    """1, 2 and 5 times the powers of ten between `lo` and `hi`: round ticks for a log axis."""
+    return [m * 10.0 ** k for k in range(math.floor(math.log10(lo)), math.ceil(math.log10(hi)) + 1)
+            for m in (1, 2, 5) if lo <= m * 10.0 ** k * (1 + 1e-9) and m * 10.0 ** k <= hi * (1 + 1e-9)]
+
+
 def plot(metrics: Sequence[dict], axes: Sequence[Axis], path: Path, title: str) -> Path:
-    """sweep.png: success against the swarm size (or the first key), one curve per value of the other
-    keys; beside it, when both are swept, against the informed fraction, one curve per swarm size."""
+    """sweep.png: `figure` written to `path`."""
+    import matplotlib.pyplot as plt
+
+    fig = figure(metrics, axes, title)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def figure(metrics: Sequence[dict], axes: Sequence[Axis], title: str):
+    """Success against the swarm size (or the first key), one curve per value of the other keys; beside
+    it, when both are swept, against the informed fraction, one curve per swarm size."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -187,10 +214,7 @@ def plot(metrics: Sequence[dict], axes: Sequence[Axis], path: Path, title: str) 
                 "informed fraction (swarm.informed / swarm.count)")
     fig.suptitle(title)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
 
 
 def write(metrics: Sequence[dict], axes: Sequence[Axis], out: Path, title: str, partial: bool) -> list[Path]:

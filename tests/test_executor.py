@@ -148,6 +148,34 @@ def test_the_sweep_table_counts_each_cells_failed_runs_by_class():
     assert lines[3].endswith("| 80% | - |")
 
 
+@pytest.mark.parametrize("counts, scale", [((5, 10, 20, 50, 100), "log"), ((2, 3), "linear")])
+def test_swarm_sizes_over_a_wide_range_are_drawn_on_a_log_axis_with_a_tick_at_each(counts, scale):
+    import matplotlib.pyplot as plt
+
+    cells = [{"overrides": {"swarm.count": n}, "runs": 10, "success_rate": 0.5, "success_ci95": [0.2, 0.8]}
+             for n in counts]
+    fig = sweep.figure(cells, [sweep.Axis("swarm.count", counts)], "t")
+    try:
+        panel = fig.axes[0]
+        assert panel.get_xscale() == scale
+        if scale == "log":
+            assert [t.get_text() for t in panel.get_xticklabels()] == [str(n) for n in counts]
+    finally:
+        plt.close(fig)
+
+
+def test_many_values_on_a_log_axis_get_round_ticks_not_one_each():
+    import matplotlib.pyplot as plt
+
+    fractions = (0.02, 0.04, 0.05, 0.08, 0.1, 0.2, 0.4, 0.8)
+    cells = [{"overrides": {"x": f}, "runs": 10, "success_rate": 0.5, "success_ci95": [0.2, 0.8]} for f in fractions]
+    fig = sweep.figure(cells, [sweep.Axis("x", fractions)], "t")
+    try:
+        assert [t.get_text() for t in fig.axes[0].get_xticklabels()] == ["0.02", "0.05", "0.1", "0.2", "0.5"]
+    finally:
+        plt.close(fig)
+
+
 def test_a_sweep_flies_every_combination_writes_table_and_curves_and_resumes(tmp_path, capsys):
     scenario, out = tiny_file(tmp_path), tmp_path / "sweep"
     args = ["sweep", "--scenario", str(scenario), "--set", "swarm.count=2,3", "--set", "swarm.informed=1,2",
