@@ -164,6 +164,18 @@ def test_swarm_sizes_over_a_wide_range_are_drawn_on_a_log_axis_with_a_tick_at_ea
         plt.close(fig)
 
 
+def test_a_sweep_whose_cells_all_failed_or_all_succeeded_is_drawn():
+    import matplotlib.pyplot as plt
+
+    from sim_bridge.metrics import wilson_interval
+
+    cells = [{"overrides": {"swarm.count": n}, "runs": 10, "success_rate": k / 10, "success_ci95": list(wilson_interval(k, 10))}
+             for n, k in ((10, 10), (100, 0))]
+    fig = sweep.figure(cells, [sweep.Axis("swarm.count", (10, 100))], "t")
+    plt.close(fig)
+    assert len(fig.axes[0].lines) >= 1
+
+
 def test_many_values_on_a_log_axis_get_round_ticks_not_one_each():
     import matplotlib.pyplot as plt
 

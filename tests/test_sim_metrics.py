@@ -27,6 +27,11 @@ def test_wilson_interval_numbers(k, n, lo, hi):
     assert wilson_interval(k, n) == pytest.approx((lo, hi), abs=1e-4)
 
 
+@pytest.mark.parametrize("n", range(1, 201))
+def test_wilson_bounds_at_none_or_all_successes_are_exactly_0_and_1(n):
+    assert wilson_interval(0, n)[0] == 0.0 and wilson_interval(n, n)[1] == 1.0
+
+
 def test_wilson_without_trials_is_uninformative():
     assert wilson_interval(0, 0) == (0.0, 1.0)
 
