@@ -91,18 +91,20 @@ def resident_kib() -> int:
         return int(statm.read().split()[1]) * resource.getpagesize() // 1024
 
 
-def episode_memory(count: int, sim_s: float, seed: int) -> tuple[float, float, float, float]:
+def episode_memory(count: int, sim_s: float, seed: int) -> tuple[float, float, float, float, bool]:
     """(simulated s, wall s, peak resident MiB of the process, that peak less the resident MiB before the
-    episode) of one `count`-drone episode cut at `sim_s`, in the calling (fresh) process after the warm-up
-    episode."""
+    episode, whether the episode set the peak) of one `count`-drone episode cut at `sim_s`, in the calling
+    (fresh) process after the warm-up episode. The warm-up sets the peak when it compiles the kernels (the
+    first run after a change to their code): about 650 MiB, more than a 300-drone episode takes."""
     base = load_scenario(FOREST)
     warm_up(base, seed)
+    peak_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     before = resident_kib()
     started = time.perf_counter()
     result = runner.run_episode(cut(base, count, sim_s), seed)
     wall = time.perf_counter() - started
     after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss    # KiB on Linux
-    return result.sim_time_s, wall, after / 1024, (after - before) / 1024
+    return result.sim_time_s, wall, after / 1024, (after - before) / 1024, after > peak_before
 
 
 def main() -> None:
@@ -150,8 +152,10 @@ def main() -> None:
         print("|---:|---:|---:|---:|---:|---:|")
     for count in args.memory_counts:
         with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as fresh:
-            sim, wall, peak, added = fresh.submit(episode_memory, count, args.memory_sim_s, args.seed).result()
-        print(f"| {count} | {sim:.1f} | {wall:.2f} | {sim / wall:.1f}× | {peak:.0f} | {added:.0f} |", flush=True)
+            sim, wall, peak, added, episode_set_it = fresh.submit(
+                episode_memory, count, args.memory_sim_s, args.seed).result()
+        added_text = f"{added:.0f}" if episode_set_it else f"≤ {added:.0f} (the warm-up set the peak: compiling?)"
+        print(f"| {count} | {sim:.1f} | {wall:.2f} | {sim / wall:.1f}× | {peak:.0f} | {added_text} |", flush=True)
 
 
 if __name__ == "__main__":
