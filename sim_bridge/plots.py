@@ -5,8 +5,8 @@ at the start; the end marker filled if the drone arrived, hollow if not), the go
 circle, collision marks, and who followed whom at a few instants (an arrow from each follower to the
 drone it followed, `RunResult.followed`). Beside it, outside the arena, a legend naming every drone
 with its arrival time (above LEGEND_MAX_DRONES drones: the informed ones, and one line summing up the
-others, which are then not named at their path ends either), and one explaining the symbols. The title says how the run ended and how many
-drones arrived. Right: each drone's distance to the goal and the swarm's minimum separation over time,
+others, which are then not named at their path ends either), and one explaining the symbols. The title
+says how the run ended and how many drones arrived. Right: each drone's distance to the goal and the swarm's minimum separation over time,
 with the body-contact line and the collision times.
 """
 
@@ -111,14 +111,12 @@ def run_figure(result: RunResult) -> plt.Figure:
                         marker="*" if informed else "o", markevery=[0], markersize=11 if informed else 4,
                         markeredgecolor="black", markeredgewidth=0.6, label=_drone_label(result, i))
         paths.append(line)
-        if named or informed:
-            drones.append(line)
         ax.plot(*positions[-1, i], marker="s", markersize=6, color=colours[i], linestyle="none",
                 markerfacecolor=colours[i] if arrived[i] else "white", markeredgewidth=1.5)
         if named or informed:
-                    ax.annotate(uav_name(i), positions[-1, i], xytext=(4, 4), textcoords="offset points", fontsize=7,
-                            color="black", zorder=6, bbox=dict(boxstyle="round,pad=0.1", fc=colours[i], alpha=0.5,
-                                                               lw=0))
+            drones.append(line)
+            ax.annotate(uav_name(i), positions[-1, i], xytext=(4, 4), textcoords="offset points", fontsize=7,
+                        color="black", zorder=6, bbox=dict(boxstyle="round,pad=0.1", fc=colours[i], alpha=0.5, lw=0))
     if not named:
         others = np.flatnonzero(~np.asarray(world.informed, dtype=bool))
         line, = ax.plot([], [], color="grey", linewidth=1.0, label=_others_label(result, others))

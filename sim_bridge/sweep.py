@@ -12,8 +12,8 @@ informed fraction, one curve per swarm size.
 from __future__ import annotations
 
 import itertools
-import math
 import json
+import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -155,8 +155,8 @@ def _curves(ax, metrics: Sequence[dict], x_of, group_of, xlabel: str) -> None:
     for g, (label, cell) in enumerate(groups.items()):
         cell = sorted(cell, key=lambda m: position(x_of(m["overrides"])))
         shift = (g - (len(groups) - 1) / 2) * 0.012
-        x = [position(x_of(m["overrides"])) * (1.0 + 2 * shift) if log_x else position(x_of(m["overrides"])) + shift * span
-             for m in cell]
+        at = [position(x_of(m["overrides"])) for m in cell]
+        x = [v * (1.0 + 2 * shift) for v in at] if log_x else [v + shift * span for v in at]
         y = [m["success_rate"] for m in cell]
         err = [[m["success_rate"] - m["success_ci95"][0] for m in cell],
                [m["success_ci95"][1] - m["success_rate"] for m in cell]]

@@ -169,11 +169,17 @@ def test_a_sweep_whose_cells_all_failed_or_all_succeeded_is_drawn():
 
     from sim_bridge.metrics import wilson_interval
 
-    cells = [{"overrides": {"swarm.count": n}, "runs": 10, "success_rate": k / 10, "success_ci95": list(wilson_interval(k, 10))}
-             for n, k in ((10, 10), (100, 0))]
+    cells = [{"overrides": {"swarm.count": n}, "runs": 10, "success_rate": k / 10,
+              "success_ci95": list(wilson_interval(k, 10))} for n, k in ((10, 10), (100, 0))]
     fig = sweep.figure(cells, [sweep.Axis("swarm.count", (10, 100))], "t")
-    plt.close(fig)
-    assert len(fig.axes[0].lines) >= 1
+    try:
+        (curve,) = fig.axes[0].containers
+        assert list(curve.lines[0].get_ydata()) == [1.0, 0.0]
+        (bars,) = curve.lines[2]          # each error bar from the interval's lower to its upper bound
+        assert [(round(lo, 4), round(hi, 4)) for (_, lo), (_, hi) in bars.get_segments()] == [
+            (round(wilson_interval(10, 10)[0], 4), 1.0), (0.0, round(wilson_interval(0, 10)[1], 4))]
+    finally:
+        plt.close(fig)
 
 
 def test_many_values_on_a_log_axis_get_round_ticks_not_one_each():

@@ -45,11 +45,15 @@ def test_every_drone_is_named_with_its_arrival_and_the_title_counts_the_arrived(
         plt.close(fig)
 
 
-def test_a_large_swarm_names_its_informed_drones_and_sums_up_the_others():
+def small_crowd(count: int, timeout_s: float):
+    """The `small` scenario with `count` drones, 2 of them informed, cut at `timeout_s`."""
     scenario = load_scenario(ROOT / "config" / "scenarios" / "small.toml")
-    large = dataclasses.replace(scenario, swarm=dataclasses.replace(scenario.swarm, count=30, informed=2),
-                                run=dataclasses.replace(scenario.run, timeout_s=2.0))
-    result = run_episode(large, 0)
+    return dataclasses.replace(scenario, swarm=dataclasses.replace(scenario.swarm, count=count, informed=2),
+                               run=dataclasses.replace(scenario.run, timeout_s=timeout_s))
+
+
+def test_a_large_swarm_names_its_informed_drones_and_sums_up_the_others():
+    result = run_episode(small_crowd(30, 2.0), 0)
     informed = [f"uav{i + 1}" for i in range(30) if result.world.informed[i]]
     times = [t for t, i in zip(result.outcome.arrival_times_s, result.world.informed) if not i and t is not None]
     assert 0 < len(times) < 28      # some arrived (a wide arrival circle) and some did not, in 2 s
@@ -69,11 +73,8 @@ def test_a_large_swarm_names_its_informed_drones_and_sums_up_the_others():
 
 
 def test_up_to_the_limit_every_drone_is_named_and_the_legends_do_not_overlap():
-    scenario = load_scenario(ROOT / "config" / "scenarios" / "small.toml")
     n = LEGEND_MAX_DRONES
-    crowd = dataclasses.replace(scenario, swarm=dataclasses.replace(scenario.swarm, count=n, informed=2),
-                                run=dataclasses.replace(scenario.run, timeout_s=1.0))
-    fig = run_figure(run_episode(crowd, 0))
+    fig = run_figure(run_episode(small_crowd(n, 1.0), 0))
     try:
         arena = fig.axes[0]
         drones, symbols = arena.artists[0], arena.get_legend()
