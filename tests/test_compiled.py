@@ -156,6 +156,14 @@ def similarity_args(rng):
     return units, valid
 
 
+def carried_args(rng):
+    steps = steps_of(rng)
+    n = steps[0].shape[0]
+    rows = rng.permutation(n)[:int(rng.integers(0, n + 1))]                      # the tracks that stayed
+    rows = rng.permutation(np.concatenate([rows, np.full(int(rng.integers(0, 3)), -1)]))   # and new ones
+    return (*steps, rng.uniform(-1, 1, n), rng.uniform(-1, 1, (n, n)), rows.astype(np.int64))
+
+
 # ---------------------------------------------------------------------- the tracker's kernels
 
 
@@ -535,6 +543,7 @@ KERNELS = [
     (path_metrics._path_persistence, persistence_args),
     (path_metrics._path_straightness, straightness_args),
     (path_metrics._path_similarity, similarity_args),
+    (path_metrics._carried, carried_args),
     (vehicles._step_dynamics, dynamics_args),
     (sensors._frame_rows, frame_rows_args),
     (metrics._first_arrival, arrival_args),

@@ -43,3 +43,17 @@ def test_the_trackers_set_is_frozen_and_not_shared_with_its_filters():
         assert not column.flags.writeable
     assert tracks.t_s.tolist() == [0.5] and tracks.position_enu_m[0].tolist() == pytest.approx([4.0, 0.0, 0.0])
     assert tracker.confirmed(0.5).position_enu_m is not tracks.position_enu_m
+
+
+def test_an_assembled_value_has_the_fields_its_constructor_gives_and_refuses_a_missing_one():
+    from pacnav_onboard.core.messages import assembled
+    from pacnav_onboard.core.planning.navigator import NavigationDecision
+
+    fields = dict(navigation_enu_m_s=np.array([1.0, 2.0]), target_id=4, target_enu_m=None, candidate_scores={4: 0.5},
+                  mode="follow")
+    fast, built = assembled(NavigationDecision, **fields), NavigationDecision(**fields)
+    assert type(fast) is NavigationDecision and vars(fast) == vars(built)
+    with pytest.raises(AttributeError):
+        fast.target_id = 5                                   # as frozen as the constructor's
+    with pytest.raises(TypeError, match=r"NavigationDecision: every field is needed, missing \['mode'\]"):
+        assembled(NavigationDecision, **{k: v for k, v in fields.items() if k != "mode"})

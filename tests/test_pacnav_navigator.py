@@ -140,3 +140,34 @@ def test_a_followed_drone_is_kept_without_candidates_and_aimed_at_directly_befor
     holding = decide(navigator, histories, tracks, 0.2)    # nobody followed and no candidates: hold
     assert holding.target_id is None and holding.target_enu_m is None and holding.candidate_scores == {}
     assert holding.navigation_enu_m_s.tolist() == [0.0, 0.0] and navigator.target_id is None
+
+
+def test_a_follower_scores_tracks_that_come_and_go_as_if_it_computed_every_tick_afresh():
+    """Between the grid instants the navigator carries its path metrics over a change of tracks
+    (`path_metrics.carried`); its candidate scores must be those of a navigator that recomputes them at
+    every tick, also when the histories changed twice between two decisions and when the decision
+    is asked about other tracks than the histories hold."""
+    settings = PlannerSettings()
+    rng = np.random.default_rng(3)
+    histories = PathHistories(settings.history_window_s, settings.history_sample_s)
+    navigator, alive, next_id = PacnavNavigator(settings), {}, 1
+    for k in range(600):
+        t = k * 0.05
+        for track_id in alive:
+            alive[track_id] = alive[track_id] + [0.05, 0.0] + rng.normal(0.0, 0.03, 2)
+        for _ in range(1 + (rng.random() < 0.2)):              # now and then two updates between decisions
+            if rng.random() < 0.25 and len(alive) > 2:
+                del alive[int(rng.choice(list(alive)))]
+            if rng.random() < 0.25 or len(alive) < 2:
+                alive[next_id], next_id = rng.uniform(-8, 8, 2) + [5.0 + 0.05 * k, 0.0], next_id + 1
+            tracks = track_set(Track(i, t, np.array([*p, 2.0]), np.zeros(3), np.eye(3)) for i, p in sorted(alive.items()))
+            histories.update(tracks, t)
+        if rng.random() < 0.1:                                  # asked about some of the tracks only
+            tracks = track_set(list(tracks)[1:])
+        context = NavigationContext(t_s=t, position_enu_m=np.array([0.05 * k, 0.0]), velocity_enu_m_s=np.zeros(2),
+                                    previous_command_enu_m_s=np.zeros(2), tracks=tracks, histories=histories,
+                                    goal_enu_m=None, settings=settings)
+        afresh = PacnavNavigator(settings)
+        afresh.target_id, afresh.previous_target_enu_m = navigator.target_id, navigator.previous_target_enu_m
+        expected = dict(afresh.decide(context).candidate_scores)
+        assert dict(navigator.decide(context).candidate_scores) == expected, k

@@ -59,3 +59,17 @@ def test_skipped_epochs_leave_gaps_not_stale_copies():
     h.update(tracks(track(1, 1.0)), 1.0)          # the 0.5 s instant was never seen
     samples = h.positions((1,))[0]
     assert np.allclose(samples[0], [1.0, 0.0]) and np.isnan(samples[1, 0]) and np.allclose(samples[2], [0.0, 0.0])
+
+
+def test_carried_rows_name_each_rows_row_before_a_change_of_tracks_and_minus_one_for_new_ones():
+    h = PathHistories(window_s=2.0, sample_s=0.5)
+    h.update(tracks(track(1, 0.0), track(2, 1.0), track(3, 2.0)), 0.0)
+    samples, versions = h.positions().copy(), (h.sample_version, h.membership_version)
+    h.update(tracks(track(1, 0.1), track(3, 2.1), track(4, 3.0)), 0.2)   # between grid instants
+    assert (h.sample_version, h.membership_version) == (versions[0], versions[1] + 1)
+    assert h.carried_rows.tolist() == [0, 2, -1]
+    now = h.positions()
+    np.testing.assert_array_equal(now[:2], samples[[0, 2]])                # the same samples, moved row
+    assert np.isnan(now[2]).all()                                          # the new track has none yet
+    h.update(tracks(track(1, 0.6), track(3, 2.6), track(4, 3.6)), 0.5)   # a grid instant, same tracks
+    assert (h.sample_version, h.membership_version) == (versions[0] + 1, versions[1] + 1)

@@ -91,3 +91,41 @@ def test_newest_and_oldest_skip_missing_slots():
 def test_three_elements_are_enough_by_default():
     samples = newest_first([[0, 0], [1, 0], [2, 0]])
     assert path_persistence(path_steps(samples, 0.02))[0] == pytest.approx(1.0)
+
+
+def test_metrics_carried_over_a_change_of_tracks_are_those_computed_afresh():
+    """Tracks come and go between the grid instants: the metrics `carried` from the previous set, row by
+    row, must be bit for bit what the new histories give when computed from their samples."""
+    from pacnav_onboard.core.planning.path_history import PathHistories
+    from pacnav_onboard.core.planning.path_metrics import carried
+    from tests.builders import track_set
+    from pacnav_onboard.core.messages import Track
+
+    rng = np.random.default_rng(5)
+    h = PathHistories(window_s=4.0, sample_s=0.5)
+    alive = {1: rng.normal(0, 5, 2), 2: rng.normal(0, 5, 2), 3: rng.normal(0, 5, 2)}
+    next_id, carries = 4, 0
+
+    def fresh():
+        steps = path_steps(h.positions(), 0.02)
+        return steps, path_persistence(steps), path_similarity(steps)
+
+    metrics = fresh()
+    for k in range(400):
+        t = k * 0.05
+        for track_id in alive:
+            alive[track_id] = alive[track_id] + rng.normal(0.03, 0.05, 2)
+        if rng.random() < 0.3 and len(alive) > 1:
+            del alive[int(rng.choice(list(alive)))]
+        if rng.random() < 0.3:
+            alive[next_id], next_id = rng.normal(0, 5, 2), next_id + 1
+        before = (h.sample_version, h.membership_version)
+        h.update(track_set([Track(i, t, np.array([*p, 0.0]), np.zeros(3), np.eye(3)) for i, p in sorted(alive.items())]), t)
+        expected = fresh()
+        if h.sample_version == before[0] and h.membership_version == before[1] + 1:
+            got, carries = carried(metrics[0], metrics[1], metrics[2], h.carried_rows), carries + 1
+            for a, b in zip((*got[0].__dict__.values(), got[1], got[2]),
+                            (*expected[0].__dict__.values(), expected[1], expected[2])):
+                np.testing.assert_array_equal(a, b)
+        metrics = expected
+    assert carries > 100

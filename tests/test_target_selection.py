@@ -1,6 +1,7 @@
 """Candidate criteria (i)–(iii) and the argmax with switching margin (paper eq. (2))."""
 
 import numpy as np
+import pytest
 
 from pacnav_onboard.core.planning.target_selection import CandidateInputs, choose_target
 
@@ -94,3 +95,14 @@ def test_the_margin_keeps_a_followed_drone_in_any_row_and_a_lead_of_exactly_the_
     assert chosen([1.2, 1.0, 5.0], followed=11, margin=0.3) == 11    # the best is row 0, the followed row 1
     assert chosen([1.5, 1.0, 5.0], followed=11, margin=0.5) == 10    # ahead by exactly the margin
     assert chosen([1.5, 1.0, 5.0], followed=11, margin=0.75) == 11
+
+
+def test_candidate_scores_map_each_candidates_id_to_its_score_in_row_order():
+    choice = choose(inputs([5.0, 6.0, 7.0], [[1, 0], [2, 0], [3, 0]], [[0, 0], [0, 0], [0, 0]], [5, 2, 5]),
+                    persistence=[0.5, 0.9, 0.25])
+    scores = choice.candidate_scores((10, 11, 12))
+    assert dict(scores) == {10: 0.5, 12: 0.25}          # 11 has too short a history: no candidate
+    assert list(scores) == [10, 12] and len(scores) == 2 and scores[12] == 0.25 and 11 not in scores
+    assert scores == {10: 0.5, 12: 0.25} and repr(scores) == "CandidateScores({10: 0.5, 12: 0.25})"
+    with pytest.raises(KeyError):
+        scores[11]

@@ -30,20 +30,28 @@ def frozen_array(value, shape: tuple[int | None, ...], name: str, dtype=np.float
     return array
 
 
-def _set(obj, name: str, value) -> None:
-    object.__setattr__(obj, name, value)
+_set = object.__setattr__   # a frozen value's own methods set its fields
 
 
-def _of_fresh_arrays(cls, **fields):
-    """A `cls` value from fields whose arrays its caller has just allocated, C-ordered, with the shapes and
-    dtypes `cls` checks, and hands over (the tracker's kernels, the simulator's sensors): they are frozen
-    in place instead of checked and copied again, which at every drone's every tick costs more than the
-    work they carry."""
-    value = object.__new__(cls)
-    for name, field_value in fields.items():
-        if type(field_value) is np.ndarray:
-            field_value.setflags(write=False)   # half the cost of setting `flags.writeable`
-        object.__setattr__(value, name, field_value)
+# A value made from fields whose arrays its caller has just allocated, C-ordered, with the shapes and dtypes
+# the class checks, and hands over (the tracker's kernels, the simulator's sensors) is built by its
+# `_of_fresh_arrays`: the arrays are frozen in place instead of checked and copied again, and the fields are
+# set one by one in the method's own code, which at every drone's every tick costs half of a loop over
+# keyword arguments and a third of a checked construction. (`ndarray.setflags(write=False)` is half the
+# cost of setting `flags.writeable`.)
+_new = object.__new__
+
+
+def assembled(cls, **fields):
+    """A value of the frozen dataclass `cls` (one without slots) from every one of its fields, which the
+    caller has checked: they are stored at once instead of one by one through `object.__setattr__` as
+    the generated `__init__` does, 3 µs for the twelve of `pipeline.Diagnostics`, made for every drone at
+    every tick."""
+    if len(fields) != len(cls.__dataclass_fields__):
+        missing = sorted(set(cls.__dataclass_fields__) - set(fields))
+        raise TypeError(f"{cls.__name__}: every field is needed, missing {missing}")
+    value = _new(cls)
+    value.__dict__.update(fields)
     return value
 
 
@@ -81,9 +89,16 @@ class DetectionFrame:
     @classmethod
     def _of_fresh_arrays(cls, t_s: float, positions_flu_m: np.ndarray, covariances_m2: np.ndarray,
                          identities: np.ndarray) -> DetectionFrame:
-        """A frame from arrays handed over as `_of_fresh_arrays` (the module's) takes them."""
-        return _of_fresh_arrays(cls, t_s=float(t_s), positions_flu_m=positions_flu_m, covariances_m2=covariances_m2,
-                                identities=identities)
+        """A frame from freshly made arrays, frozen in place (see `_new`)."""
+        value = _new(cls)
+        positions_flu_m.setflags(write=False)
+        covariances_m2.setflags(write=False)
+        identities.setflags(write=False)
+        _set(value, "t_s", float(t_s))
+        _set(value, "positions_flu_m", positions_flu_m)
+        _set(value, "covariances_m2", covariances_m2)
+        _set(value, "identities", identities)
+        return value
 
     def __len__(self) -> int:
         return self.positions_flu_m.shape[0]
@@ -110,10 +125,16 @@ class Scan:
 
     @classmethod
     def _of_fresh_arrays(cls, t_s: float, angles_rad: np.ndarray, ranges_m: np.ndarray, range_max_m: float) -> Scan:
-        """A scan from arrays handed over as `_of_fresh_arrays` (the module's) takes them, with a
-        `range_max_m` its caller has checked."""
-        return _of_fresh_arrays(cls, t_s=float(t_s), angles_rad=angles_rad, ranges_m=ranges_m,
-                                range_max_m=float(range_max_m))
+        """A scan from freshly made arrays, frozen in place (see `_new`), with a `range_max_m` its caller
+        has checked."""
+        value = _new(cls)
+        angles_rad.setflags(write=False)
+        ranges_m.setflags(write=False)
+        _set(value, "t_s", float(t_s))
+        _set(value, "angles_rad", angles_rad)
+        _set(value, "ranges_m", ranges_m)
+        _set(value, "range_max_m", float(range_max_m))
+        return value
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -134,9 +155,15 @@ class OwnState:
     @classmethod
     def _of_fresh_arrays(cls, t_s: float, position_enu_m: np.ndarray, velocity_enu_m_s: np.ndarray,
                          yaw_rad: float) -> OwnState:
-        """A state from arrays handed over as `_of_fresh_arrays` (the module's) takes them."""
-        return _of_fresh_arrays(cls, t_s=float(t_s), position_enu_m=position_enu_m, velocity_enu_m_s=velocity_enu_m_s,
-                                yaw_rad=float(yaw_rad))
+        """A state from freshly made arrays, frozen in place (see `_new`)."""
+        value = _new(cls)
+        position_enu_m.setflags(write=False)
+        velocity_enu_m_s.setflags(write=False)
+        _set(value, "t_s", float(t_s))
+        _set(value, "position_enu_m", position_enu_m)
+        _set(value, "velocity_enu_m_s", velocity_enu_m_s)
+        _set(value, "yaw_rad", float(yaw_rad))
+        return value
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -153,8 +180,12 @@ class VelocityCommand:
 
     @classmethod
     def _of_fresh_arrays(cls, velocity_enu_m_s: np.ndarray, yaw_rad: float) -> VelocityCommand:
-        """A command from a (3,) float array handed over as `_of_fresh_arrays` (the module's) takes it."""
-        return _of_fresh_arrays(cls, velocity_enu_m_s=velocity_enu_m_s, yaw_rad=float(yaw_rad))
+        """A command from a freshly made (3,) float array, frozen in place (see `_new`)."""
+        value = _new(cls)
+        velocity_enu_m_s.setflags(write=False)
+        _set(value, "velocity_enu_m_s", velocity_enu_m_s)
+        _set(value, "yaw_rad", float(yaw_rad))
+        return value
 
     @classmethod
     def stop(cls, yaw_rad: float) -> VelocityCommand:
@@ -206,10 +237,18 @@ class TrackSet:
     def _of_fresh_arrays(cls, track_ids: tuple[int, ...], t_s: np.ndarray, position_enu_m: np.ndarray,
                          velocity_enu_m_s: np.ndarray, position_covariance_m2: np.ndarray, identities: np.ndarray,
                          last_update_s: np.ndarray) -> TrackSet:
-        """A set from arrays handed over as `_of_fresh_arrays` (the module's) takes them."""
-        return _of_fresh_arrays(cls, track_ids=track_ids, t_s=t_s, position_enu_m=position_enu_m,
-                                velocity_enu_m_s=velocity_enu_m_s, position_covariance_m2=position_covariance_m2,
-                                identities=identities, last_update_s=last_update_s)
+        """A set from freshly made arrays, frozen in place (see `_new`)."""
+        value = _new(cls)
+        for array in (t_s, position_enu_m, velocity_enu_m_s, position_covariance_m2, identities, last_update_s):
+            array.setflags(write=False)
+        _set(value, "track_ids", track_ids)
+        _set(value, "t_s", t_s)
+        _set(value, "position_enu_m", position_enu_m)
+        _set(value, "velocity_enu_m_s", velocity_enu_m_s)
+        _set(value, "position_covariance_m2", position_covariance_m2)
+        _set(value, "identities", identities)
+        _set(value, "last_update_s", last_update_s)
+        return value
 
     def __len__(self) -> int:
         return len(self.track_ids)

@@ -16,7 +16,7 @@ import numpy as np
 from pacnav_onboard.core.planning.command import setpoint
 from pacnav_onboard.core.planning.detour import detour
 from pacnav_onboard.core.planning.heading_search import search_yaw
-from pacnav_onboard.core.messages import DetectionFrame, OwnState, Scan, TrackSet, VelocityCommand
+from pacnav_onboard.core.messages import DetectionFrame, OwnState, Scan, TrackSet, VelocityCommand, assembled
 from pacnav_onboard.core.planning.navigator import NavigationContext, Navigator
 from pacnav_onboard.core.planning.navigators import make_navigator
 from pacnav_onboard.core.planning.path_history import PathHistories
@@ -102,8 +102,8 @@ class Pipeline:
         self.histories.update(tracks, now_s)
 
         p = own_state.position_enu_m[:2]
-        context = NavigationContext(
-            t_s=now_s, position_enu_m=p, velocity_enu_m_s=own_state.velocity_enu_m_s[:2],
+        context = assembled(
+            NavigationContext, t_s=now_s, position_enu_m=p, velocity_enu_m_s=own_state.velocity_enu_m_s[:2],
             previous_command_enu_m_s=self.previous_command_enu_m_s, tracks=tracks, histories=self.histories,
             goal_enu_m=self.goal_enu_m, settings=s)
         decision = self.navigator.decide(context)
@@ -133,14 +133,14 @@ class Pipeline:
             self._target_id = decision.target_id
         self.previous_command_enu_m_s = u
         self.previous_t_s = now_s
-        return PipelineOutput(
-            VelocityCommand._of_fresh_arrays(np.array([u_x, u_y, vz]), yaw),
-            Diagnostics(informed=self.goal_enu_m is not None, target_id=decision.target_id,
-                        target_enu_m=decision.target_enu_m, target_switched=switched,
-                        candidate_scores=decision.candidate_scores, track_count=len(tracks),
-                        obstacle_count=len(scan_points), navigation_enu_m_s=n,
-                        avoidance_enu_m_s=c, tracks=tracks, rejected_detections=rejected,
-                        mode=decision.mode or _mode(self.goal_enu_m is not None, decision.target_id)))
+        return assembled(
+            PipelineOutput, command=VelocityCommand._of_fresh_arrays(np.array([u_x, u_y, vz]), yaw),
+            diagnostics=assembled(
+                Diagnostics, informed=self.goal_enu_m is not None, target_id=decision.target_id,
+                target_enu_m=decision.target_enu_m, target_switched=switched, candidate_scores=decision.candidate_scores,
+                track_count=len(tracks), obstacle_count=len(scan_points), navigation_enu_m_s=n, avoidance_enu_m_s=c,
+                tracks=tracks, rejected_detections=rejected,
+                mode=decision.mode or _mode(self.goal_enu_m is not None, decision.target_id)))
 
 
 def _mode(informed: bool, target_id: int | None) -> str:

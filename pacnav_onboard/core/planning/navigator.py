@@ -8,6 +8,7 @@ a comparison between them measures only the choice of target and navigation vect
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Mapping, Protocol
 
 import numpy as np
@@ -46,6 +47,10 @@ class NavigationContext:
             distances = self.__dict__["_neighbour_distances_m"] = horizontal_distances(
                 self.tracks.position_enu_m, self.position_enu_m)
         return distances
+
+
+#: The candidate scores of a decision that weighed no candidates (read-only, shared).
+NO_CANDIDATES: Mapping[int, float] = MappingProxyType({})
 
 
 @dataclass(frozen=True, eq=False)

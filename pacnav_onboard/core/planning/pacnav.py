@@ -10,9 +10,11 @@ import numpy as np
 from pacnav_onboard.core.planning.cohesion import cohesion_pull
 from pacnav_onboard.core.planning.lost_follower import LostFollower
 from pacnav_onboard.core.planning.navigation import informed_navigation, informed_slowdown, uninformed_navigation
-from pacnav_onboard.core.planning.navigator import NavigationContext, NavigationDecision
+from pacnav_onboard.core.messages import assembled
+from pacnav_onboard.core.planning.navigator import NO_CANDIDATES, NavigationContext, NavigationDecision
 from pacnav_onboard.core.planning.path_history import PathHistories
-from pacnav_onboard.core.planning.path_metrics import PathSteps, path_persistence, path_similarity, path_steps, path_straightness
+from pacnav_onboard.core.planning.path_metrics import (PathSteps, carried, path_persistence, path_similarity, path_steps,
+                                                       path_straightness)
 from pacnav_onboard.core.planning.regroup import Regroup
 from pacnav_onboard.core.planning.stall import Stall
 from pacnav_onboard.config.settings import PlannerSettings
@@ -55,15 +57,26 @@ class PacnavNavigator:
     def _history_metrics(self, histories: PathHistories, ids: tuple[int, ...],
                          settings: PlannerSettings) -> _HistoryMetrics:
         """Everything PACNav reads from the histories of the tracks `ids`, recomputed only when the
-        histories changed (every sample interval or when the track set changes), not at every tick."""
-        key = (histories.version, ids)
-        if key != self._metrics_key:
+        samples moved (every sample interval), carried over row by row when only the set of tracks
+        changed once since (`path_metrics.carried`), and kept as they are otherwise."""
+        # the rows carried over are the histories' own: only metrics of all of them, in their order, carry
+        own_rows = ids == histories.track_ids
+        key = (histories.sample_version, histories.membership_version, own_rows, ids)
+        if key == self._metrics_key:
+            return self._metrics
+        previous = self._metrics_key
+        if (own_rows and previous is not None and previous[0] == key[0] and previous[1] + 1 == key[1]
+                and previous[2]):
+            m = self._metrics
+            steps, gamma, sigma = carried(m.steps, m.persistence, m.similarity, histories.carried_rows)
+        else:
             steps = path_steps(histories.positions(ids), settings.motion_threshold_m)
             gamma = path_persistence(steps, settings.min_history_elements)
             if self.loop_aware:
                 gamma = np.minimum(gamma, gamma * path_straightness(steps))
-            self._metrics = _HistoryMetrics(gamma, path_similarity(steps), steps)
-            self._metrics_key = key
+            sigma = path_similarity(steps)
+        self._metrics = _HistoryMetrics(gamma, sigma, steps)
+        self._metrics_key = key
         return self._metrics
 
     def decide(self, context: NavigationContext) -> NavigationDecision:
@@ -86,7 +99,8 @@ class PacnavNavigator:
             n = informed_navigation(p, context.goal_enu_m, slowdown, s.navigation_gain, s.lookahead_m)
             if self.cohesion:
                 n = n + self._pull(p, neighbours, s.cohesion_informed_weight, s)
-            return NavigationDecision(n, None, context.goal_enu_m, mode="informed")
+            return assembled(NavigationDecision, navigation_enu_m_s=n, target_id=None, target_enu_m=context.goal_enu_m,
+                             candidate_scores=NO_CANDIDATES, mode="informed")
 
         ids = context.tracks.track_ids
         h = self._history_metrics(context.histories, ids, s)
@@ -96,8 +110,7 @@ class PacnavNavigator:
             CandidateInputs(ids, distances, h.steps.newest_enu_m, h.steps.oldest_enu_m, h.steps.element_count),
             h.persistence, h.similarity, s.proximity_radius_m, s.min_history_elements,
             self.previous_target_enu_m if apply_criterion_ii else None, followed, self.switching_margin)
-        candidate_report = {i: score for i, score, candidate in zip(ids, choice.scores.tolist(), choice.mask.tolist())
-                            if candidate}
+        candidate_report = choice.candidate_scores(ids)
         row = choice.row
         if row < 0 and followed is not None:   # no candidates: keep following while still tracked
             row = ids.index(followed)
@@ -120,7 +133,8 @@ class PacnavNavigator:
             self.lost.observe(p, neighbours, neighbours[row], context.tracks.velocity_enu_m_s[row, :2])
         self.target_id = chosen
         self.previous_target_enu_m = target
-        return NavigationDecision(n, chosen, target, candidate_report, mode="follow")
+        return assembled(NavigationDecision, navigation_enu_m_s=n, target_id=chosen, target_enu_m=target,
+                         candidate_scores=candidate_report, mode="follow")
 
     @staticmethod
     def _pull(p: np.ndarray, neighbours: np.ndarray, weight: float, s: PlannerSettings,

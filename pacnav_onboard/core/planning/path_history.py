@@ -29,6 +29,13 @@ class PathHistories:
         self._ids: tuple[int, ...] = ()                        # the same ids in row order
         self._positions = np.full((0, self.slots, 2), np.nan)
         self.version = 0                                       # changes whenever the samples change
+        # What changed, for a reader that derives values row by row (`pacnav`'s path metrics): the samples
+        # move at each new epoch (`sample_version`); between epochs only the set of tracks changes
+        # (`membership_version`), and each row is then either a row of before (`carried_rows`, its index
+        # then) with the same samples, or a new track with none (−1).
+        self.sample_version = 0
+        self.membership_version = 0
+        self.carried_rows = np.zeros(0, dtype=np.int64)
 
     @property
     def track_ids(self) -> tuple[int, ...]:
@@ -40,14 +47,16 @@ class PathHistories:
         epoch = int(math.floor(t_s / self.sample_s + 1e-9))
         ids = tracks.track_ids
         if self._ids != ids:
-            old = self._positions
+            rows = self._rows
+            carried = np.array([rows.get(track_id, -1) for track_id in ids], dtype=np.int64)
+            kept = carried >= 0
             fresh = np.full((len(ids), self.slots, 2), np.nan)
-            for row, track_id in enumerate(ids):
-                if track_id in self._rows:
-                    fresh[row] = old[self._rows[track_id]]
+            fresh[kept] = self._positions[carried[kept]]
             self._rows = {track_id: row for row, track_id in enumerate(ids)}
             self._ids = ids
             self._positions = fresh
+            self.carried_rows = carried
+            self.membership_version += 1
             self.version += 1
         if self.epoch is None or epoch > self.epoch:
             shift = self.slots if self.epoch is None else min(epoch - self.epoch, self.slots)
@@ -56,6 +65,7 @@ class PathHistories:
             shifted[:, 0] = tracks.position_enu_m[:, :2]
             self._positions = shifted
             self.epoch = epoch
+            self.sample_version += 1
             self.version += 1
 
     def positions(self, track_ids: tuple[int, ...] | list[int] | None = None) -> np.ndarray:

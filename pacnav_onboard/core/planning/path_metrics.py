@@ -131,3 +131,40 @@ def _path_similarity(units, valid):
             if common > 0:
                 sigma[j, l] = sigma[l, j] = dots / common
     return sigma
+
+
+def carried(steps: PathSteps, persistence: np.ndarray, similarity: np.ndarray,
+            carried_rows: np.ndarray) -> tuple[PathSteps, np.ndarray, np.ndarray]:
+    """The displacements, a persistence and the similarity of histories that are, row by row, a row of
+    the ones these were computed for (`carried_rows`, its index) with the same samples, or new and
+    empty (−1): what `path_steps` and the metrics would give them, taken from before instead of
+    recomputed (an empty history has no displacement, persistence −1 and similarity 0; the loop-aware
+    persistence of `pacnav` is −1 there too). Tracks come and go between the sampling instants at
+    almost every tick of a large swarm, and σ is quadratic in the tracks."""
+    (units, valid, length, count, newest, oldest), gamma, sigma = _carried(
+        steps.units, steps.valid, steps.length_m, steps.element_count, steps.newest_enu_m, steps.oldest_enu_m,
+        persistence, similarity, np.ascontiguousarray(carried_rows, dtype=np.int64))
+    return PathSteps(units, valid, length, count, newest, oldest), gamma, sigma
+
+
+@kernel
+def _carried(units, valid, length, count, newest, oldest, persistence, similarity, rows):
+    n = rows.shape[0]
+    out_units = np.zeros((n,) + units.shape[1:])
+    out_valid = np.zeros((n, valid.shape[1]), dtype=np.bool_)
+    out_length = np.zeros((n, length.shape[1]))
+    out_count = np.zeros(n, dtype=np.int64)
+    out_newest = np.full((n, 2), np.nan)
+    out_oldest = np.full((n, 2), np.nan)
+    gamma = np.full(n, -1.0)
+    sigma = np.zeros((n, n))
+    for j in range(n):
+        r = rows[j]
+        if r < 0:
+            continue
+        out_units[j], out_valid[j], out_length[j] = units[r], valid[r], length[r]
+        out_count[j], out_newest[j], out_oldest[j], gamma[j] = count[r], newest[r], oldest[r], persistence[r]
+        for l in range(n):
+            if rows[l] >= 0:
+                sigma[j, l] = similarity[r, rows[l]]
+    return (out_units, out_valid, out_length, out_count, out_newest, out_oldest), gamma, sigma

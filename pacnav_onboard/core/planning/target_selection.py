@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,6 +30,40 @@ class TargetChoice:
     mask: np.ndarray
     scores: np.ndarray
     row: int
+
+    def candidate_scores(self, track_ids: tuple[int, ...]) -> CandidateScores:
+        """The candidates' scores by track id (`track_ids` the rows' ids), as a read-only mapping."""
+        return CandidateScores(track_ids, self.scores, self.mask)
+
+
+class CandidateScores(Mapping):
+    """Track id → eq. (2) objective of each candidate in T_i[k], in row order. The dictionary is built
+    on first read: every follower makes one at every tick for its diagnostics, over every track it
+    has, and in a 100-drone swarm building it was 3 % of an episode that nobody read."""
+
+    __slots__ = ("_track_ids", "_scores", "_mask", "_dict")
+
+    def __init__(self, track_ids: tuple[int, ...], scores: np.ndarray, mask: np.ndarray) -> None:
+        self._track_ids, self._scores, self._mask = track_ids, scores, mask
+        self._dict: dict[int, float] | None = None
+
+    def _built(self) -> dict[int, float]:
+        if self._dict is None:
+            self._dict = {i: score for i, score, candidate in zip(self._track_ids, self._scores.tolist(),
+                                                                  self._mask.tolist()) if candidate}
+        return self._dict
+
+    def __getitem__(self, track_id: int) -> float:
+        return self._built()[track_id]
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._built())
+
+    def __len__(self) -> int:
+        return len(self._built())
+
+    def __repr__(self) -> str:
+        return f"CandidateScores({self._built()!r})"
 
 
 def choose_target(inputs: CandidateInputs, persistence: np.ndarray, similarity: np.ndarray,
