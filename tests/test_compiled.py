@@ -214,16 +214,15 @@ class TrackerScene:
         self.constants = (*self.limits, self.GATE_D2, self.confirm_hits, self.speed_var)
 
         self.dt = float(rng.choice([0.0, 0.05, -0.1]))
-        self.model = (self.dt != 0.0, *kalman.constant_velocity_model(self.dt, self.ACCEL_VAR))
-        self.prior = kalman.predict(x, P, *self.model[1:]) if self.dt else (x, P)
+        self.F, self.Q = kalman.constant_velocity_model(self.dt, self.ACCEL_VAR)
+        self.model = (self.dt != 0.0, self.dt, self.Q)    # what `_process_frame` takes of the step
+        self.prior = kalman.predict(x, P, self.dt, self.Q) if self.dt else (x, P)
         self.z, self.R, self.ids, _ = measurement.to_local_enu(*self.frame)
         self.allowed, self.cost = gating.gate(*self.prior, self.z, self.R, self.identity, self.ids, self.GATE_D2)
         self.answer = association.solve(association.allowed_block(self.allowed, self.cost)[2])
-        self.assignment, self.problem = association.assign(self.allowed, self.cost, association.UNSOLVED)
+        self.assignment, self.problem = association.assign(self.allowed, self.cost)
         if self.problem is not None:
-            self.assignment = association.assign(self.allowed, self.cost, self.answer)[0]
-        # what `Tracker.process` passes `_process_frame`, first or (for ambiguous pairs) second
-        self.solved = self.answer if self.problem is not None and rng.random() < 0.5 else association.UNSOLVED
+            self.assignment = association.solved_assignment(self.allowed, self.answer)
         self.updated = self.assignment >= 0
         self.now_s = float(rng.choice([10.6, 11.2, np.nan, np.inf]))
 
@@ -297,19 +296,21 @@ def update_and_maintain_args(s):
 
 TRACKER_KERNELS = [
     (tracker._process_frame, scene_args(lambda s: (s.detections, s.pose, tuple(s.tracks), *s.model, s.T_S, s.NEXT_ID,
-                                                   s.constants, s.solved))),
+                                                   s.constants))),
+    (tracker._finish_frame, scene_args(lambda s: (tuple(s.tracks), s.z, s.R, s.ids, *s.prior, s.allowed, s.answer,
+                                                  s.T_S, s.NEXT_ID, s.constants))),
     (tracker._update_and_maintain, scene_args(update_and_maintain_args)),
     (tracker._confirmed, scene_args(confirmed_args)),
     (tracker._without_timed_out, scene_args(lambda s: (tuple(s.tracks), s.now_s, s.DELETE_AFTER_S))),
     (measurement.to_local_enu, scene_args(lambda s: s.frame)),
-    (kalman.predict, scene_args(lambda s: (s.x, s.P, *s.model[1:]))),
+    (kalman.predict, scene_args(lambda s: (s.x, s.P, s.dt, s.Q))),
     (kalman.update, scene_args(update_args)),
     (kalman.innovation, innovation_args),
     (kalman.predict_positions, scene_args(lambda s: (s.x, s.P, np.flatnonzero(s.tracks.is_confirmed), 0.3, 1.0))),
     (gating.gate, scene_args(lambda s: (*s.prior, s.z, s.R, s.identity, s.ids, s.GATE_D2))),
     (gating.mahalanobis, mahalanobis_args),
     (gating.compatible, lambda rng: tuple(rng.integers(-1, 3, 2).tolist())),
-    (association.assign, scene_args(lambda s: (s.allowed, s.cost, s.solved))),
+    (association.assign, scene_args(lambda s: (s.allowed, s.cost))),
     (association.sole_pairs, scene_args(lambda s: (s.allowed,))),
     (association.allowed_block, scene_args(lambda s: (s.allowed, s.cost))),
     (association.solved_assignment, scene_args(lambda s: (s.allowed, s.answer))),
@@ -374,7 +375,7 @@ def reference_frame(s):
     """What a frame does to the scene's tracks, from the references: accepted detections and rejection
     counts, the tracks after the frame and the counts."""
     z, R, ids, rejected = reference_to_local_enu(*s.frame)
-    x, P = reference_predict(s.x, s.P, *s.model[1:]) if s.model[0] else (s.x, s.P)
+    x, P = reference_predict(s.x, s.P, s.F, s.Q) if s.model[0] else (s.x, s.P)
     allowed, cost = reference_gate(x, P, z, R, s.identity, ids, s.GATE_D2)
     after = reference_tracks_after(s.tracks._replace(x=x, P=P), z, R, ids, reference_assignment(allowed, cost), allowed,
                                    *s.management())
@@ -382,12 +383,15 @@ def reference_frame(s):
 
 
 def compiled_frame(s):
-    """The same from `_process_frame`, twice when it asks for the solver, as `Tracker.process` calls it."""
+    """The same from `_process_frame`, then `_finish_frame` when it asks for the solver, as `Tracker.process`
+    calls them."""
     tracks = own_copies(s.tracks)
-    args = (s.detections, s.pose, tuple(tracks), *s.model, s.T_S, s.NEXT_ID, s.constants)
-    accepted, problem, (after, counts) = tracker._process_frame(*args, association.UNSOLVED)
-    if problem is not None:
-        accepted, _, (after, counts) = tracker._process_frame(*args, association.solve(problem))
+    accepted, pending, (after, counts) = tracker._process_frame(s.detections, s.pose, tuple(tracks), *s.model, s.T_S,
+                                                                s.NEXT_ID, s.constants)
+    if pending is not None:
+        problem, *predicted = pending
+        after, counts = tracker._finish_frame(tuple(tracks), *predicted, association.solve(problem), s.T_S,
+                                              s.NEXT_ID, s.constants)
     return accepted, (tuple(tracks if after is None else after), counts)
 
 
@@ -429,7 +433,7 @@ def check_to_local_enu(rng):
 
 def check_predict(rng):
     s = TrackerScene(rng)
-    assert close(kalman.predict(s.x, s.P, *s.model[1:]), reference_predict(s.x, s.P, *s.model[1:]))
+    assert close(kalman.predict(s.x, s.P, s.dt, s.Q), reference_predict(s.x, s.P, s.F, s.Q))
 
 
 def check_update(rng):
@@ -600,9 +604,11 @@ def test_warm_up_leaves_nothing_to_compile_in_flight():
 
     root = Path(__file__).resolve().parents[1]
     script = f"""
+import dataclasses
 import json
 from pacnav_onboard.core.compiled import KERNELS
 from pacnav_onboard.core.pipeline import warm_up
+from pacnav_onboard.core.tracking import tracker
 from pacnav_onboard.config.settings import OnboardConfig
 from sim_bridge.runner import run_episode
 from sim_bridge.scenario import load_scenario
@@ -610,13 +616,20 @@ from sim_bridge.scenario import load_scenario
 warm_up(OnboardConfig())
 kernels = [k for k in KERNELS if k.py_func.__module__.startswith("pacnav_onboard")]
 before = {{k: set(k.signatures) for k in kernels}}
+solved = []
+solve = tracker.solve
+tracker.solve = lambda problem: solved.append(1) or solve(problem)
 result = run_episode(load_scenario({str(root / "config" / "scenarios" / "small.toml")!r}), 3)
+forest = load_scenario({str(root / "config" / "scenarios" / "forest.toml")!r})
+crowd = dataclasses.replace(forest, swarm=dataclasses.replace(forest.swarm, count=30),
+                            run=dataclasses.replace(forest.run, timeout_s=4.0))
+run_episode(crowd, 0)   # a crowd: frames whose gated pairs need the solver
 new = {{k.py_func.__name__: [str(s) for s in set(k.signatures) - before[k]] for k in kernels
         if set(k.signatures) - before[k]}}
-print(json.dumps({{"sim_time_s": result.sim_time_s, "kernels": len(kernels), "new": new}}))
+print(json.dumps({{"sim_time_s": result.sim_time_s, "kernels": len(kernels), "new": new, "solved": len(solved)}}))
 """
     done = subprocess.run([sys.executable, "-c", script], cwd=root, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout.strip().splitlines()[-1])
-    assert report["sim_time_s"] > 10.0 and report["kernels"] > 20
+    assert report["sim_time_s"] > 10.0 and report["kernels"] > 20 and report["solved"] > 0
     assert not report["new"], f"compiled in flight: {report['new']}"

@@ -15,6 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from pacnav_onboard.core.messages import DetectionFrame
+from pacnav_onboard.core.tracking import kalman
 from pacnav_onboard.config.settings import TrackerSettings
 from pacnav_onboard.core.tracking.tracker import REJECT_REASONS, FrameReport, Tracker
 from tests.test_tracking_kalman import filterpy_kf
@@ -530,7 +531,7 @@ def test_tracker_filters_exactly_like_one_filterpy_filter_per_target():
                 filters.append(filterpy_kf(np.concatenate([zk, np.zeros(3)]), P0, R))
             t_prev = t
             continue
-        F, Q = tracker._model(t - t_prev)
+        F, Q = kalman.constant_velocity_model(t - t_prev, settings.process_accel_std_m_s2**2)
         for kf, zk in zip(filters, z):
             kf.predict(F=F, Q=Q)
             kf.update(zk)

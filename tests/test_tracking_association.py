@@ -34,11 +34,10 @@ def reference_assignment(allowed, cost):
 
 
 def tracker_assignment(allowed, cost):
-    """What a frame does: `assign`, and when it returns a problem, `assign` again with the solver's answer."""
-    assignment, problem = association.assign(allowed, cost, association.UNSOLVED)
+    """What a frame does: `assign`, and when it returns a problem, the solver's answer's allowed pairs."""
+    assignment, problem = association.assign(allowed, cost)
     if problem is not None:
-        assignment, again = association.assign(allowed, cost, association.solve(problem))
-        assert again is None
+        assignment = association.solved_assignment(allowed, association.solve(problem))
     return assignment, problem is not None
 
 

@@ -84,7 +84,7 @@ def test_batched_predict_equals_filterpy_for_every_track(seed):
     P = random_spd(rng, n, 6, 0.5)
     for dt in rng.uniform(-0.6, 1.2, 3):   # backwards included
         F, Q = kalman.constant_velocity_model(dt, accel_var)
-        x_pred, P_pred = kalman.predict(x, P, F, Q)
+        x_pred, P_pred = kalman.predict(x, P, dt, Q)
         x_ref, P_ref = reference_predict(x, P, F, Q)
         np.testing.assert_allclose(x_pred, x_ref, rtol=1e-12, atol=1e-10)
         np.testing.assert_allclose(P_pred, P_ref, rtol=1e-12, atol=1e-10)

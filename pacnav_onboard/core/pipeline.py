@@ -154,7 +154,9 @@ def warm_up(config: OnboardConfig, seconds_s: float = 6.0) -> int:
     from its on-disk cache) for the argument types the pipeline passes it before a control loop relies
     on it: a first compilation takes seconds. Returns the number of ticks flown."""
     dt = 1.0 / config.planner.rate_hz
-    formation_m = np.array([[5.0, 0.0, 0.0], [5.0, 5.0, 0.0], [0.0, 5.0, 0.0], [-5.0, 3.0, 0.0], [8.0, -2.0, 0.0]])
+    # the last two within one gate of each other: the tracker's frames then need the assignment solver
+    formation_m = np.array([[5.0, 0.0, 0.0], [5.0, 5.0, 0.0], [0.0, 5.0, 0.0], [-5.0, 3.0, 0.0], [8.0, -2.0, 0.0],
+                            [8.05, -2.0, 0.0]])
     velocity = np.array([0.8, 0.0, 0.0])
     angles = np.linspace(-np.pi, np.pi, 180, endpoint=False)
     ranges = np.where(np.abs(angles) < 0.1, 3.0, np.inf)          # one trunk ahead

@@ -4,8 +4,8 @@ The assignment minimises the summed cost of the gated pairs (`gating.gate`: d² 
 `scipy.optimize.linear_sum_assignment`; identities constrain it through the gate, which forbids pairs
 whose identities differ. Most frames need no solver: when no track and no detection has a second
 allowed partner, the allowed pairs are the assignment (`sole_pairs`). Otherwise the compiled frame
-kernel returns the solver's problem (`allowed_block`), `solve` runs in Python, and the kernel runs again
-with its answer (`solved_assignment`): both passes go through `assign`.
+kernel returns the solver's problem (`allowed_block`), `solve` runs in Python, and the frame is finished
+with its answer (`solved_assignment`).
 """
 
 from __future__ import annotations
@@ -15,10 +15,6 @@ from scipy.optimize import linear_sum_assignment
 
 from pacnav_onboard.core.compiled import kernel
 
-#: No answer from the solver (yet), as `assign` takes it: no row, no column. Shared but empty, so there
-#: is nothing in it to change; writable, as the solver's arrays are, so that the kernels see one type.
-UNSOLVED = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
-
 
 def solve(problem: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The solver's answer to a problem of `assign`: the rows and columns of the minimum-cost assignment."""
@@ -26,13 +22,10 @@ def solve(problem: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 @kernel
-def assign(allowed, cost, solved):
-    """Each track's detection (-1 for none) given the gate mask and costs (`gating.gate`), and the
-    solver's problem when it has to choose (else None). With `solved` (the solver's answer to that
-    problem, `UNSOLVED` before) the assignment is the answer's allowed pairs; without it, it is the
-    allowed pairs when they are one-to-one, and otherwise not an assignment: the problem comes back."""
-    if solved[0].shape[0]:
-        return solved_assignment(allowed, solved), None
+def assign(allowed, cost):
+    """Each track's detection (-1 for none) given the gate mask and costs (`gating.gate`), and None; or,
+    when the allowed pairs are not one-to-one, a non-assignment and the solver's problem, whose answer
+    `solved_assignment` turns into the assignment."""
     assignment, ambiguous = sole_pairs(allowed)
     if ambiguous:
         return assignment, allowed_block(allowed, cost)[2]

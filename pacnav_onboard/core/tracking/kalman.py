@@ -46,19 +46,26 @@ def innovation(x, P, z, R):
 
 
 @kernel
-def predict(x, P, F, Q):
-    """Kalman predict of n tracks sharing one step: x (n, 6), P (n, 6, 6), F and Q (6, 6).
-    Returns F x and F P Fᵀ + Q."""
+def predict(x, P, dt, Q):
+    """Kalman predict of n tracks sharing one step of `dt`: x (n, 6), P (n, 6, 6), Q (6, 6) of
+    `constant_velocity_model`. Returns F x and F P Fᵀ + Q for its F = [[I, dt I], [0, I]], in closed form:
+    F adds dt times the velocity rows to the position rows, Fᵀ the columns likewise. Those are the sums a
+    6×6 product with F forms, in the same order (its other terms are exact zeros), at a fifth of its
+    cost: the tracker predicts every track at every frame, and a drone in a large swarm tracks dozens."""
     n = x.shape[0]
-    x_out = np.zeros((n, 6))
+    x_out = np.empty((n, 6))
     P_out = np.empty((n, 6, 6))
-    scratch = np.empty((6, 6))
+    FP = np.empty((6, 6))
     for k in range(n):
+        for i in range(3):
+            x_out[k, i] = x[k, i] + dt * x[k, 3 + i]
+            x_out[k, 3 + i] = x[k, 3 + i]
         for i in range(6):
             for j in range(6):
-                x_out[k, i] += F[i, j] * x[k, j]
-        sandwich(F, P[k], P_out[k], scratch)
-        P_out[k] += Q
+                FP[i, j] = P[k, i, j] + dt * P[k, 3 + i, j] if i < 3 else P[k, i, j]
+        for i in range(6):
+            for j in range(6):
+                P_out[k, i, j] = (FP[i, j] + FP[i, 3 + j] * dt if j < 3 else FP[i, j]) + Q[i, j]
     return x_out, P_out
 
 

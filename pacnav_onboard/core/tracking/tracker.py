@@ -23,8 +23,9 @@ logging and no randomness; diagnostics leave in `FrameReport` and `Tracker.count
 
 Steps 2 to 6 of a frame are one compiled call, `_process_frame`: the Python between a dozen small
 kernels cost more than their arithmetic. Only a frame whose gated pairs are not already one-to-one goes
-back to Python for the assignment solver and is processed again with its answer, through the same
-components. Every array a call returns to Python costs about a third of a microsecond, which is why the
+back to Python for the assignment solver, with what the frame has computed so far (the detections in
+the local frame, the predicted tracks, the gate), and is finished with its answer (`_finish_frame`)
+through the same components. Every array a call returns to Python costs about a third of a microsecond, which is why the
 tracks are updated in place and new columns come back only when tracks are deleted or started. (Python
 calls only kernels that run on every frame or every `confirmed`, so `pipeline.warm_up` compiles them all.)
 The components call each other across files, which numba's on-disk cache does not notice by itself: the
@@ -45,7 +46,7 @@ from pacnav_onboard.config.settings import TrackerSettings
 from pacnav_onboard.core.compiled import kernel
 from pacnav_onboard.core.messages import NO_TRACKS, DetectionFrame, TrackSet
 from pacnav_onboard.core.tracking import kalman
-from pacnav_onboard.core.tracking.association import UNSOLVED, assign, solve
+from pacnav_onboard.core.tracking.association import assign, solve, solved_assignment
 from pacnav_onboard.core.tracking.columns import TrackColumns, concatenate, no_tracks, select
 from pacnav_onboard.core.tracking.gating import gate, gate_threshold
 from pacnav_onboard.core.tracking.initiation import births, new_tracks
@@ -92,7 +93,7 @@ class Tracker:
         self._filter_t_s = -math.inf  # the time every track's filter state refers to
         self._next_id = 1
         self._newest_s = -math.inf
-        self._model_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._model_cache: dict[float, np.ndarray] = {}
         self._counters: dict[str, int] = {
             "frames_processed": 0,
             "frames_rejected": 0,
@@ -157,10 +158,13 @@ class Tracker:
         # All tracks share the filter time, hence one F and Q; without tracks there is no step to take
         # (and the first one would be infinite).
         step = t_s - self._filter_t_s if len(tracks.track_id) else 0.0
-        args = (arrays, pose, tuple(tracks), step != 0.0, *self._model(step), t_s, self._next_id, self._constants)
-        (accepted, rejected_counts), problem, (columns, counts) = _process_frame(*args, UNSOLVED)
-        if problem is not None:   # the gated pairs are not one-to-one: again, with the solver's answer
-            (accepted, rejected_counts), _, (columns, counts) = _process_frame(*args, solve(problem))
+        columns = tuple(tracks)
+        (accepted, rejected_counts), pending, (columns, counts) = _process_frame(
+            arrays, pose, columns, step != 0.0, step, self._process_noise(step), t_s, self._next_id, self._constants)
+        if pending is not None:   # the gated pairs are not one-to-one: finished with the solver's answer
+            problem, *predicted = pending
+            columns, counts = _finish_frame(tuple(tracks), *predicted, solve(problem), t_s, self._next_id,
+                                            self._constants)
         if columns is not None:
             self._tracks = columns
         assigned, started, dropped, newly_confirmed, suppressed = counts
@@ -223,16 +227,16 @@ class Tracker:
         return FrameReport(accepted=0, rejected={reason: n}, assigned=0, started=0, deleted=0,
                            frame_rejected=reason)
 
-    def _model(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """`kalman.constant_velocity_model` for a step of `dt`, cached: frames arrive at a steady rate,
-        so a handful of steps recur."""
+    def _process_noise(self, dt: float) -> np.ndarray:
+        """Q of `kalman.constant_velocity_model` for a step of `dt`, cached: frames arrive at a steady
+        rate, so a handful of steps recur."""
         cached = self._model_cache.get(dt)
         if cached is not None:
             return cached
         if len(self._model_cache) > 64:
             self._model_cache.clear()
-        self._model_cache[dt] = model = kalman.constant_velocity_model(dt, self._accel_var)
-        return model
+        self._model_cache[dt] = Q = kalman.constant_velocity_model(dt, self._accel_var)[1]
+        return Q
 
     def _delete_timed_out(self, t_s: float) -> int:
         """Delete the tracks not updated for more than `delete_after_s` before `t_s`; returns how many."""
@@ -256,31 +260,45 @@ def _without_timed_out(columns, t_s, delete_after_s):
 
 
 @kernel
-def _process_frame(detections, pose, columns, predict, F, Q, t_s, next_id, constants, solved):
+def _process_frame(detections, pose, columns, predict, dt, Q, t_s, next_id, constants):
     """Steps 2 to 6 of the module docstring for one frame: the frame's `detections` (positions,
     covariances, identities in body FLU) moved into the local ENU frame with the observer's `pose`
-    (x, y, z, yaw: `measurement.to_local_enu`); the tracks (their `columns`) predicted by F and Q when
-    `predict` (`kalman.predict`) and gated (`gating.gate`); then their update and maintenance
-    (`_update_and_maintain`, in place) with the assignment of `association.assign` — given `solved`,
-    the solver's answer for this frame to the problem this kernel returned for it
-    (`association.UNSOLVED` before that). `constants` are the tracker's: maximum range, maximum and
-    minimum position variance, gate on d², M, velocity variance of a new track.
+    (x, y, z, yaw: `measurement.to_local_enu`); the tracks (their `columns`) predicted by `dt` with the
+    process noise Q when `predict` (`kalman.predict`) and gated (`gating.gate`); then, when the gated
+    pairs are the assignment (`association.assign`), their update and maintenance (`_update_and_maintain`,
+    in place). `constants` are the tracker's: maximum range, maximum and minimum position variance, gate
+    on d², M, velocity variance of a new track.
 
-    Returns the number of accepted detections with the counts of `DETECTION_REASONS`; the solver's
-    problem when it has to assign — the tracks are then left as they were — else None; and what
-    `_update_and_maintain` returned (None and zero counts when the solver has to assign)."""
+    Returns the number of accepted detections with the counts of `DETECTION_REASONS`; when the solver has
+    to assign, what `_finish_frame` takes after its answer — the solver's problem, the accepted detections
+    (z, R, ids), the predicted tracks (x, P) and the gate mask — with the tracks left as they were, else
+    None; and what `_update_and_maintain` returned (None and zero counts when the solver has to assign)."""
     tracks = TrackColumns(*columns)
     max_range_m, max_var, min_var, gate_d2, confirm_hits, speed_var = constants
     z, R, ids, rejected = to_local_enu(*detections, *pose, max_range_m, max_var, min_var)
-    x_prior, P_prior = kalman.predict(tracks.x, tracks.P, F, Q) if predict else (tracks.x, tracks.P)
+    x_prior, P_prior = kalman.predict(tracks.x, tracks.P, dt, Q) if predict else (tracks.x, tracks.P)
     allowed, cost = gate(x_prior, P_prior, z, R, tracks.identity, ids, gate_d2)
-    assignment, problem = assign(allowed, cost, solved)
+    assignment, problem = assign(allowed, cost)
     if problem is not None:
-        return (z.shape[0], rejected), problem, (None, (0, 0, 0, 0, 0))
+        return (z.shape[0], rejected), (problem, z, R, ids, x_prior, P_prior, allowed), (None, (0, 0, 0, 0, 0))
     tracks.x[:] = x_prior
     tracks.P[:] = P_prior
     return (z.shape[0], rejected), None, _update_and_maintain(
         tracks, z, R, ids, assignment, allowed, t_s, next_id, confirm_hits, gate_d2, speed_var)
+
+
+@kernel
+def _finish_frame(columns, z, R, ids, x_prior, P_prior, allowed, solved, t_s, next_id, constants):
+    """The rest of a frame `_process_frame` left to the solver: its predicted tracks (x_prior, P_prior)
+    into the tracks' `columns`, in place, then their update and maintenance (`_update_and_maintain`) with
+    the allowed pairs of the solver's answer `solved` (`association.solved_assignment`). Returns what
+    `_update_and_maintain` returns."""
+    tracks = TrackColumns(*columns)
+    _, _, _, gate_d2, confirm_hits, speed_var = constants
+    tracks.x[:] = x_prior
+    tracks.P[:] = P_prior
+    return _update_and_maintain(tracks, z, R, ids, solved_assignment(allowed, solved), allowed, t_s, next_id,
+                                confirm_hits, gate_d2, speed_var)
 
 
 @kernel
