@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from pacnav_onboard.core import scan_obstacles
-from pacnav_onboard.core.planning import avoidance, cohesion, command, navigation, path_metrics, target_selection
+from pacnav_onboard.core.planning import (avoidance, cohesion, command, navigation, pacnav, path_metrics,
+                                         target_selection)
 from pacnav_onboard.core.tracking import (association, columns, gating, initiation, kalman, linalg, maintenance,
                                           measurement, tracker)
 from pacnav_onboard.core.tracking.columns import TrackColumns
@@ -66,6 +67,12 @@ def pull_args(rng):
 def uninformed_args(rng):
     return (*rng.normal(0, 1, 2), *rng.normal(0, 4, 2), points(rng, int(rng.integers(0, 12))), 1.2,
             float(rng.choice([1.5, 100.0])), 1.0, 4.0)
+
+
+def follower_navigation_args(rng):
+    p_x, p_y, t_x, t_y, neighbours, gain, lookahead, safety, proximity = uninformed_args(rng)
+    tracks = np.column_stack([neighbours, rng.normal(0, 1, len(neighbours))])   # (n, 3), as the tracks have them
+    return p_x, p_y, t_x, t_y, tracks, gain, lookahead, safety, proximity, float(rng.choice([0.0, 0.5])), 2.0
 
 
 def dynamics_args(rng):
@@ -528,6 +535,7 @@ KERNELS = [
     (avoidance._avoidance_sum, avoidance_args),
     (navigation._scale_towards_close, close_neighbour_args),
     (navigation._uninformed_navigation, uninformed_args),
+    (pacnav._follower_navigation, follower_navigation_args),
     (navigation._horizontal_distances, lambda rng: (rng.normal(0, 5, (int(rng.integers(0, 12)), 3)), *rng.normal(0, 1, 2))),
     (command._mean_bearing, bearing_args),
     (command._horizontal_command, command_args),

@@ -171,3 +171,24 @@ def test_a_follower_scores_tracks_that_come_and_go_as_if_it_computed_every_tick_
         afresh.target_id, afresh.previous_target_enu_m = navigator.target_id, navigator.previous_target_enu_m
         expected = dict(afresh.decide(context).candidate_scores)
         assert dict(navigator.decide(context).candidate_scores) == expected, k
+
+
+def test_a_followers_navigation_is_n_u_plus_the_pull_steered_along_it_bit_for_bit():
+    """The follower's one compiled call (`pacnav._follower_navigation`) composes the two public rules
+    as the navigator used to call them one after the other: n_U, then the cohesion pull steered along it."""
+    from pacnav_onboard.core.planning.cohesion import cohesion_pull
+    from pacnav_onboard.core.planning.navigation import uninformed_navigation
+    from pacnav_onboard.core.planning.pacnav import _follower_navigation
+
+    s, rng = PlannerSettings(), np.random.default_rng(9)
+    for case in range(500):
+        p, target = rng.normal(0, 2, 2), rng.normal(0, 6, 2)
+        tracks = rng.normal(0, 5, (int(rng.integers(0, 10)), 3))
+        weight = float(rng.choice([0.0, s.cohesion_follower_weight, 0.7]))
+        n_u = uninformed_navigation(p, target, tracks[:, :2], s.navigation_gain, s.lookahead_m, s.safety_radius_m,
+                                    s.proximity_radius_m)
+        expected = n_u + cohesion_pull(p, tracks[:, :2], weight, s.navigation_gain, s.proximity_radius_m,
+                                       s.cohesion_ramp_m, s.lookahead_m, steer_only_along_enu=n_u)
+        got = _follower_navigation(*p, *target, tracks, s.navigation_gain, s.lookahead_m, s.safety_radius_m,
+                                   s.proximity_radius_m, weight, s.cohesion_ramp_m)
+        assert np.array_equal(np.array(got) + 0.0, expected + 0.0), case     # + 0.0: the sign of a zero aside

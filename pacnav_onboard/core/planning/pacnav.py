@@ -7,9 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pacnav_onboard.core.planning.cohesion import cohesion_pull
+from pacnav_onboard.core.compiled import kernel
+from pacnav_onboard.core.planning.cohesion import _pull as _cohesion_pull, cohesion_pull
 from pacnav_onboard.core.planning.lost_follower import LostFollower
-from pacnav_onboard.core.planning.navigation import informed_navigation, informed_slowdown, uninformed_navigation
+from pacnav_onboard.core.planning.navigation import _uninformed_navigation, informed_navigation, informed_slowdown
 from pacnav_onboard.core.messages import assembled
 from pacnav_onboard.core.planning.navigator import NO_CANDIDATES, NavigationContext, NavigationDecision
 from pacnav_onboard.core.planning.path_history import PathHistories
@@ -107,7 +108,8 @@ class PacnavNavigator:
         followed = self.target_id if self.target_id in ids else None
         apply_criterion_ii = followed is not None or not self.gate_criterion_ii_on_tracked
         choice = choose_target(
-            CandidateInputs(ids, distances, h.steps.newest_enu_m, h.steps.oldest_enu_m, h.steps.element_count),
+            assembled(CandidateInputs, track_ids=ids, distance_m=distances, newest_enu_m=h.steps.newest_enu_m,
+                      oldest_enu_m=h.steps.oldest_enu_m, element_count=h.steps.element_count),
             h.persistence, h.similarity, s.proximity_radius_m, s.min_history_elements,
             self.previous_target_enu_m if apply_criterion_ii else None, followed, self.switching_margin)
         candidate_report = choice.candidate_scores(ids)
@@ -125,10 +127,10 @@ class PacnavNavigator:
         chosen = ids[row]
         # d_i[k] = [H_ij*]_1, eq. (1); a track kept before its first sample is aimed at directly
         target = h.steps.newest_enu_m[row] if h.steps.element_count[row] else neighbours[row]
-        n = uninformed_navigation(p, target, neighbours, s.navigation_gain, s.lookahead_m,
-                                  s.safety_radius_m, s.proximity_radius_m)
-        if self.cohesion:
-            n = n + self._pull(p, neighbours, s.cohesion_follower_weight, s, steer_only_along_enu=n)
+        n = np.array(_follower_navigation(
+            float(p[0]), float(p[1]), float(target[0]), float(target[1]), context.tracks.position_enu_m,
+            s.navigation_gain, s.lookahead_m, s.safety_radius_m, s.proximity_radius_m,
+            s.cohesion_follower_weight if self.cohesion else 0.0, s.cohesion_ramp_m))
         if self.lost is not None:
             self.lost.observe(p, neighbours, neighbours[row], context.tracks.velocity_enu_m_s[row, :2])
         self.target_id = chosen
@@ -137,7 +139,22 @@ class PacnavNavigator:
                          candidate_scores=candidate_report, mode="follow")
 
     @staticmethod
-    def _pull(p: np.ndarray, neighbours: np.ndarray, weight: float, s: PlannerSettings,
-              steer_only_along_enu: np.ndarray | None = None) -> np.ndarray:
+    def _pull(p: np.ndarray, neighbours: np.ndarray, weight: float, s: PlannerSettings) -> np.ndarray:
         return cohesion_pull(p, neighbours, weight, s.navigation_gain, s.proximity_radius_m, s.cohesion_ramp_m,
-                             s.lookahead_m, steer_only_along_enu)
+                             s.lookahead_m)
+
+
+@kernel
+def _follower_navigation(p_x, p_y, t_x, t_y, neighbours_enu_m, navigation_gain, lookahead_m, safety_radius_m,
+                         proximity_radius_m, cohesion_weight, ramp_m):
+    """A follower's n in one compiled call: n_U towards the target (t_x, t_y)
+    (`navigation.uninformed_navigation`) plus, with a `cohesion_weight`, the cohesion pull steered along
+    it (`cohesion.cohesion_pull`), each of the two as its own function computes it. `neighbours_enu_m`
+    are the tracks' positions (n, 2 or 3; the horizontal columns are read)."""
+    n_x, n_y = _uninformed_navigation(p_x, p_y, t_x, t_y, neighbours_enu_m, navigation_gain, lookahead_m,
+                                      safety_radius_m, proximity_radius_m)
+    if cohesion_weight == 0.0:
+        return n_x, n_y
+    pull_x, pull_y = _cohesion_pull(p_x, p_y, neighbours_enu_m, cohesion_weight, navigation_gain, proximity_radius_m,
+                                    ramp_m, lookahead_m, True, n_x, n_y)
+    return n_x + pull_x, n_y + pull_y

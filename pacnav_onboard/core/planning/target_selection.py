@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pacnav_onboard.core.compiled import kernel
+from pacnav_onboard.core.messages import assembled
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,7 +84,7 @@ def choose_target(inputs: CandidateInputs, persistence: np.ndarray, similarity: 
         np.asarray(inputs.oldest_enu_m, dtype=float), np.asarray(inputs.element_count, dtype=np.int64),
         np.asarray(persistence, dtype=float), np.asarray(similarity, dtype=float), float(proximity_radius_m),
         int(min_elements), has_previous, d_x, d_y, followed, float(switching_margin))
-    return TargetChoice(mask, scores, row)
+    return assembled(TargetChoice, mask=mask, scores=scores, row=row)
 
 
 @kernel
