@@ -44,7 +44,7 @@ import numpy as np
 
 from pacnav_onboard.config.settings import TrackerSettings
 from pacnav_onboard.core.compiled import kernel
-from pacnav_onboard.core.messages import NO_TRACKS, DetectionFrame, TrackSet
+from pacnav_onboard.core.messages import NO_TRACKS, DetectionFrame, TrackSet, assembled
 from pacnav_onboard.core.tracking import kalman
 from pacnav_onboard.core.tracking.association import assign, solve, solved_assignment
 from pacnav_onboard.core.tracking.columns import TrackColumns, concatenate, no_tracks, select
@@ -172,7 +172,8 @@ class Tracker:
         self._next_id += started
         self._newest_s = max(self._newest_s, t_s)
 
-        rejected = {reason: count for reason, count in zip(DETECTION_REASONS, rejected_counts) if count}
+        rejected = ({reason: count for reason, count in zip(DETECTION_REASONS, rejected_counts) if count}
+                    if any(rejected_counts) else {})
         deleted += dropped
         counters = self._counters
         counters["frames_processed"] += 1
@@ -183,8 +184,8 @@ class Tracker:
         counters["tracks_started"] += started
         counters["tracks_confirmed"] += newly_confirmed
         counters["tracks_deleted"] += deleted
-        return FrameReport(accepted=accepted, rejected=rejected, assigned=assigned, started=started,
-                           deleted=deleted, confirmed=newly_confirmed)
+        return assembled(FrameReport, accepted=accepted, rejected=rejected, assigned=assigned, started=started,
+                         deleted=deleted, confirmed=newly_confirmed, frame_rejected=None)
 
     def confirmed(self, now_s: float) -> TrackSet:
         """Confirmed tracks predicted to `now_s`, ordered by track id.
