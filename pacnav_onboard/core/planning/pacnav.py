@@ -127,10 +127,10 @@ class PacnavNavigator:
         chosen = ids[row]
         # d_i[k] = [H_ij*]_1, eq. (1); a track kept before its first sample is aimed at directly
         target = h.steps.newest_enu_m[row] if h.steps.element_count[row] else neighbours[row]
-        n = np.array(_follower_navigation(
+        n = np.array(_follower_navigation(   # floats throughout: one compiled signature, whatever the config's types
             float(p[0]), float(p[1]), float(target[0]), float(target[1]), context.tracks.position_enu_m,
-            s.navigation_gain, s.lookahead_m, s.safety_radius_m, s.proximity_radius_m,
-            s.cohesion_follower_weight if self.cohesion else 0.0, s.cohesion_ramp_m))
+            float(s.navigation_gain), float(s.lookahead_m), float(s.safety_radius_m), float(s.proximity_radius_m),
+            float(s.cohesion_follower_weight) if self.cohesion else 0.0, float(s.cohesion_ramp_m)))
         if self.lost is not None:
             self.lost.observe(p, neighbours, neighbours[row], context.tracks.velocity_enu_m_s[row, :2])
         self.target_id = chosen
