@@ -90,7 +90,7 @@ def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "--serve":
         serve(Path(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4]))
         return
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     parser.add_argument("--before", type=Path, required=True, help="checkout of the version before the change")
     parser.add_argument("--after", type=Path, required=True, help="checkout of the version after it")
     parser.add_argument("--counts", type=int, nargs="+", default=[10, 100], help="swarm sizes (default 10 100)")
