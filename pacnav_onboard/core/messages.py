@@ -36,9 +36,9 @@ _set = object.__setattr__   # a frozen value's own methods set its fields
 # A value made from fields whose arrays its caller has just allocated, C-ordered, with the shapes and dtypes
 # the class checks, and hands over (the tracker's kernels, the simulator's sensors) is built by its
 # `_of_fresh_arrays`: the arrays are frozen in place instead of checked and copied again, and the fields are
-# set one by one in the method's own code, which at every drone's every tick costs half of a loop over
-# keyword arguments and a third of a checked construction. (`ndarray.setflags(write=False)` is half the
-# cost of setting `flags.writeable`.)
+# set one by one in the method's own code, which costs half of a loop over keyword arguments and less than
+# half of a checked construction (an `OwnState`: 1.5 µs against 3.8), at every drone's every tick.
+# (`ndarray.setflags(write=False)` is half the cost of setting `flags.writeable`.)
 _new = object.__new__
 
 
