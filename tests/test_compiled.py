@@ -222,7 +222,7 @@ class TrackerScene:
 
         self.dt = float(rng.choice([0.0, 0.05, -0.1]))
         self.F, self.Q = kalman.constant_velocity_model(self.dt, self.ACCEL_VAR)
-        self.model = (self.dt != 0.0, self.dt, self.Q)    # what `_process_frame` takes of the step
+        self.model = (self.dt, self.Q)    # what `_process_frame` takes of the step
         self.prior = kalman.predict(x, P, self.dt, self.Q) if self.dt else (x, P)
         self.z, self.R, self.ids, _ = measurement.to_local_enu(*self.frame)
         self.allowed, self.cost = gating.gate(*self.prior, self.z, self.R, self.identity, self.ids, self.GATE_D2)
@@ -382,7 +382,7 @@ def reference_frame(s):
     """What a frame does to the scene's tracks, from the references: accepted detections and rejection
     counts, the tracks after the frame and the counts."""
     z, R, ids, rejected = reference_to_local_enu(*s.frame)
-    x, P = reference_predict(s.x, s.P, s.F, s.Q) if s.model[0] else (s.x, s.P)
+    x, P = reference_predict(s.x, s.P, s.F, s.Q) if s.dt else (s.x, s.P)
     allowed, cost = reference_gate(x, P, z, R, s.identity, ids, s.GATE_D2)
     after = reference_tracks_after(s.tracks._replace(x=x, P=P), z, R, ids, reference_assignment(allowed, cost), allowed,
                                    *s.management())

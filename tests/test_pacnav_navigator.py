@@ -150,15 +150,15 @@ def test_a_follower_scores_tracks_that_come_and_go_as_if_it_computed_every_tick_
     settings = PlannerSettings()
     rng = np.random.default_rng(3)
     histories = PathHistories(settings.history_window_s, settings.history_sample_s)
-    navigator, alive, next_id = PacnavNavigator(settings), {}, 1
+    navigator, alive, next_id, scored = PacnavNavigator(settings), {}, 1, 0
     for k in range(600):
         t = k * 0.05
         for track_id in alive:
             alive[track_id] = alive[track_id] + [0.05, 0.0] + rng.normal(0.0, 0.03, 2)
         for _ in range(1 + (rng.random() < 0.2)):              # now and then two updates between decisions
-            if rng.random() < 0.25 and len(alive) > 2:
+            if rng.random() < 0.1 and len(alive) > 4:
                 del alive[int(rng.choice(list(alive)))]
-            if rng.random() < 0.25 or len(alive) < 2:
+            if rng.random() < 0.1 or len(alive) < 4:
                 alive[next_id], next_id = rng.uniform(-8, 8, 2) + [5.0 + 0.05 * k, 0.0], next_id + 1
             tracks = track_set(Track(i, t, np.array([*p, 2.0]), np.zeros(3), np.eye(3)) for i, p in sorted(alive.items()))
             histories.update(tracks, t)
@@ -171,6 +171,8 @@ def test_a_follower_scores_tracks_that_come_and_go_as_if_it_computed_every_tick_
         afresh.target_id, afresh.previous_target_enu_m = navigator.target_id, navigator.previous_target_enu_m
         expected = dict(afresh.decide(context).candidate_scores)
         assert dict(navigator.decide(context).candidate_scores) == expected, k
+        scored += len(expected) > 1
+    assert scored > 100                                         # ticks that weighed several candidates
 
 
 def test_a_followers_navigation_is_n_u_plus_the_pull_steered_along_it_bit_for_bit():

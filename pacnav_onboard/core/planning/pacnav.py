@@ -65,9 +65,13 @@ class PacnavNavigator:
         key = (histories.sample_version, histories.membership_version, own_rows, ids)
         if key == self._metrics_key:
             return self._metrics
-        previous = self._metrics_key
-        if (own_rows and previous is not None and previous[0] == key[0] and previous[1] + 1 == key[1]
-                and previous[2]):
+        if self._metrics_key is None:
+            carry = False
+        else:
+            samples_then, membership_then, own_rows_then, _ = self._metrics_key
+            carry = (own_rows and own_rows_then and samples_then == histories.sample_version
+                     and membership_then + 1 == histories.membership_version)
+        if carry:
             m = self._metrics
             steps, gamma, sigma = carried(m.steps, m.persistence, m.similarity, histories.carried_rows)
         else:

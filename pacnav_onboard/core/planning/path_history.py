@@ -28,7 +28,6 @@ class PathHistories:
         self._rows: dict[int, int] = {}                       # track id → row in the array
         self._ids: tuple[int, ...] = ()                        # the same ids in row order
         self._positions = np.full((0, self.slots, 2), np.nan)
-        self.version = 0                                       # changes whenever the samples change
         # What changed, for a reader that derives values row by row (`pacnav`'s path metrics): the samples
         # move at each new epoch (`sample_version`); between epochs only the set of tracks changes
         # (`membership_version`), and each row is then either a row of before (`carried_rows`, its index
@@ -36,6 +35,11 @@ class PathHistories:
         self.sample_version = 0
         self.membership_version = 0
         self.carried_rows = np.zeros(0, dtype=np.int64)
+
+    @property
+    def version(self) -> int:
+        """Changes whenever the samples or the set of tracks change."""
+        return self.sample_version + self.membership_version
 
     @property
     def track_ids(self) -> tuple[int, ...]:
@@ -57,7 +61,6 @@ class PathHistories:
             self._positions = fresh
             self.carried_rows = carried
             self.membership_version += 1
-            self.version += 1
         if self.epoch is None or epoch > self.epoch:
             shift = self.slots if self.epoch is None else min(epoch - self.epoch, self.slots)
             shifted = np.full_like(self._positions, np.nan)
@@ -66,7 +69,6 @@ class PathHistories:
             self._positions = shifted
             self.epoch = epoch
             self.sample_version += 1
-            self.version += 1
 
     def positions(self, track_ids: tuple[int, ...] | list[int] | None = None) -> np.ndarray:
         """Samples (len(track_ids), slots, 2), newest slot first, NaN where missing (read-only view)."""

@@ -155,16 +155,15 @@ class Tracker:
 
         deleted = self._delete_timed_out(t_s)
         tracks = self._tracks
-        # All tracks share the filter time, hence one F and Q; without tracks there is no step to take
-        # (and the first one would be infinite).
+        # All tracks share the filter time, hence one step and one Q; without tracks there is no step to
+        # take (and the first one would be infinite).
         step = t_s - self._filter_t_s if len(tracks.track_id) else 0.0
-        columns = tuple(tracks)
+        before = tuple(tracks)
         (accepted, rejected_counts), pending, (columns, counts) = _process_frame(
-            arrays, pose, columns, step != 0.0, step, self._process_noise(step), t_s, self._next_id, self._constants)
+            arrays, pose, before, step, self._process_noise(step), t_s, self._next_id, self._constants)
         if pending is not None:   # the gated pairs are not one-to-one: finished with the solver's answer
             problem, *predicted = pending
-            columns, counts = _finish_frame(tuple(tracks), *predicted, solve(problem), t_s, self._next_id,
-                                            self._constants)
+            columns, counts = _finish_frame(before, *predicted, solve(problem), t_s, self._next_id, self._constants)
         if columns is not None:
             self._tracks = columns
         assigned, started, dropped, newly_confirmed, suppressed = counts
@@ -261,11 +260,11 @@ def _without_timed_out(columns, t_s, delete_after_s):
 
 
 @kernel
-def _process_frame(detections, pose, columns, predict, dt, Q, t_s, next_id, constants):
+def _process_frame(detections, pose, columns, dt, Q, t_s, next_id, constants):
     """Steps 2 to 6 of the module docstring for one frame: the frame's `detections` (positions,
     covariances, identities in body FLU) moved into the local ENU frame with the observer's `pose`
-    (x, y, z, yaw: `measurement.to_local_enu`); the tracks (their `columns`) predicted by `dt` with the
-    process noise Q when `predict` (`kalman.predict`) and gated (`gating.gate`); then, when the gated
+    (x, y, z, yaw: `measurement.to_local_enu`); the tracks (their `columns`) predicted by a non-zero `dt`
+    with the process noise Q (`kalman.predict`) and gated (`gating.gate`); then, when the gated
     pairs are the assignment (`association.assign`), their update and maintenance (`_update_and_maintain`,
     in place). `constants` are the tracker's: maximum range, maximum and minimum position variance, gate
     on d², M, velocity variance of a new track.
@@ -277,7 +276,7 @@ def _process_frame(detections, pose, columns, predict, dt, Q, t_s, next_id, cons
     tracks = TrackColumns(*columns)
     max_range_m, max_var, min_var, gate_d2, confirm_hits, speed_var = constants
     z, R, ids, rejected = to_local_enu(*detections, *pose, max_range_m, max_var, min_var)
-    x_prior, P_prior = kalman.predict(tracks.x, tracks.P, dt, Q) if predict else (tracks.x, tracks.P)
+    x_prior, P_prior = kalman.predict(tracks.x, tracks.P, dt, Q) if dt != 0.0 else (tracks.x, tracks.P)
     allowed, cost = gate(x_prior, P_prior, z, R, tracks.identity, ids, gate_d2)
     assignment, problem = assign(allowed, cost)
     if problem is not None:
