@@ -319,6 +319,9 @@ TRACKER_KERNELS = [
     (gating.compatible, lambda rng: tuple(rng.integers(-1, 3, 2).tolist())),
     (association.assign, scene_args(lambda s: (s.allowed, s.cost))),
     (association.sole_pairs, scene_args(lambda s: (s.allowed,))),
+    (association.adjacency, scene_args(lambda s: (s.allowed,))),
+    (association.groups, scene_args(lambda s: (*association.adjacency(s.allowed), s.allowed.shape[1]))),
+    (association.enumerated_assignment, scene_args(lambda s: (s.allowed, s.cost))),
     (association.allowed_block, scene_args(lambda s: (s.allowed, s.cost))),
     (association.solved_assignment, scene_args(lambda s: (s.allowed, s.answer))),
     (association.allowed_rows_columns, scene_args(lambda s: (s.allowed,))),
@@ -621,17 +624,17 @@ from pacnav_onboard.config.settings import OnboardConfig
 from sim_bridge.runner import run_episode
 from sim_bridge.scenario import load_scenario
 
-warm_up(OnboardConfig())
-kernels = [k for k in KERNELS if k.py_func.__module__.startswith("pacnav_onboard")]
-before = {{k: set(k.signatures) for k in kernels}}
 solved = []
 solve = tracker.solve
 tracker.solve = lambda problem: solved.append(1) or solve(problem)
+warm_up(OnboardConfig())
+kernels = [k for k in KERNELS if k.py_func.__module__.startswith("pacnav_onboard")]
+before = {{k: set(k.signatures) for k in kernels}}
 result = run_episode(load_scenario({str(root / "config" / "scenarios" / "small.toml")!r}), 3)
 forest = load_scenario({str(root / "config" / "scenarios" / "forest.toml")!r})
 crowd = dataclasses.replace(forest, swarm=dataclasses.replace(forest.swarm, count=30),
                             run=dataclasses.replace(forest.run, timeout_s=4.0))
-run_episode(crowd, 0)   # a crowd: frames whose gated pairs need the solver
+run_episode(crowd, 0)   # a crowd: frames whose gated pairs are not one-to-one
 new = {{k.py_func.__name__: [str(s) for s in set(k.signatures) - before[k]] for k in kernels
         if set(k.signatures) - before[k]}}
 print(json.dumps({{"sim_time_s": result.sim_time_s, "kernels": len(kernels), "new": new, "solved": len(solved)}}))
@@ -639,5 +642,6 @@ print(json.dumps({{"sim_time_s": result.sim_time_s, "kernels": len(kernels), "ne
     done = subprocess.run([sys.executable, "-c", script], cwd=root, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout.strip().splitlines()[-1])
+    # the warm-up reached the frames the solver finishes (a cluster too large for `association` to try)
     assert report["sim_time_s"] > 10.0 and report["kernels"] > 20 and report["solved"] > 0
     assert not report["new"], f"compiled in flight: {report['new']}"

@@ -34,7 +34,8 @@ def reference_assignment(allowed, cost):
 
 
 def tracker_assignment(allowed, cost):
-    """What a frame does: `assign`, and when it returns a problem, the solver's answer's allowed pairs."""
+    """What a frame does: `assign`, and when it returns a problem, the solver's answer's allowed pairs;
+    and whether it went to the solver."""
     assignment, problem = association.assign(allowed, cost)
     if problem is not None:
         assignment = association.solved_assignment(allowed, association.solve(problem))
@@ -52,7 +53,7 @@ def test_global_nearest_neighbour_minimises_the_sum_not_each_pair():
     allowed = np.ones((2, 2), dtype=bool)
     cost = np.array([[1.0, 2.0], [1.5, 10.0]])
     assignment, solved = tracker_assignment(allowed, cost)
-    assert assignment.tolist() == [1, 0] and solved
+    assert assignment.tolist() == [1, 0] and not solved      # a group small enough to try every matching
 
 
 def test_one_to_one_gated_pairs_need_no_solver():
@@ -74,9 +75,44 @@ def test_assignment_is_the_best_matching_of_gated_pairs(seed):
     ambiguous = 0
     for _ in range(200):
         allowed, cost = random_gate(rng, int(rng.integers(0, 6)), int(rng.integers(0, 7)), rng.uniform(0.1, 0.7))
-        assignment, solved = tracker_assignment(allowed, cost)
-        ambiguous += solved
+        assignment, _ = tracker_assignment(allowed, cost)
+        ambiguous += association.sole_pairs(allowed)[1]
         assert assignment.tolist() == reference_assignment(allowed, cost).tolist()
         taken = assignment[assignment >= 0]
         assert len(set(taken.tolist())) == len(taken) and all(allowed[t, d] for t, d in enumerate(assignment) if d >= 0)
     assert ambiguous > 50
+
+
+def test_groups_are_the_connected_components_of_the_gate():
+    """Tracks 0 and 2 share detection 1, track 2 also has detection 3; track 1 and detection 2 stand alone;
+    track 3 and detection 0 are a group of their own."""
+    allowed = np.zeros((4, 4), dtype=bool)
+    allowed[0, 1] = allowed[2, 1] = allowed[2, 3] = allowed[3, 0] = True
+    label = association.groups(*association.adjacency(allowed), 4)
+    assert label.tolist() == [0, 1, 0, 3, 3, 0, 6, 0]   # tracks 0..3, then detections 0..3 at 4..7
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_group_with_too_many_matchings_to_try_goes_to_the_solver_with_the_same_answer(seed):
+    """Five tracks and six detections nearly all within each other's gates: more than
+    MAX_ENUMERATED_MATCHINGS candidates, so the solver answers, beside a small group that is tried."""
+    rng = np.random.default_rng(seed)
+    allowed, cost = random_gate(rng, 7, 8, 1.0)
+    allowed[:5, 6:] = allowed[5:, :6] = False         # tracks 5, 6 and detections 6, 7: the small group
+    allowed[0, 0] = False
+    cost[~allowed] = gating.FORBIDDEN_COST
+    assert np.prod(allowed[:5].sum(axis=1) + 1) > association.MAX_ENUMERATED_MATCHINGS
+    assignment, solved = tracker_assignment(allowed, cost)
+    assert solved and assignment.tolist() == reference_assignment(allowed, cost).tolist()
+    assert association.enumerated_assignment(allowed, cost) is None
+
+
+@pytest.mark.parametrize("detections, solved", [(31, False), (32, True)])
+def test_a_group_of_as_many_matchings_as_the_limit_is_tried(detections, solved):
+    """Two tracks that may each take any of `detections`: (detections + 1)² candidates, 1024 at 31."""
+    rng = np.random.default_rng(detections)
+    allowed = np.ones((2, detections), dtype=bool)
+    cost = rng.uniform(-5.0, 16.0, allowed.shape)
+    assignment, went_to_solver = tracker_assignment(allowed, cost)
+    assert went_to_solver == solved
+    assert assignment.tolist() == reference_assignment(allowed, cost).tolist()

@@ -154,9 +154,10 @@ def warm_up(config: OnboardConfig, seconds_s: float = 6.0) -> int:
     from its on-disk cache) for the argument types the pipeline passes it before a control loop relies
     on it: a first compilation takes seconds. Returns the number of ticks flown."""
     dt = 1.0 / config.planner.rate_hz
-    # the last two within one gate of each other: the tracker's frames then need the assignment solver
-    formation_m = np.array([[5.0, 0.0, 0.0], [5.0, 5.0, 0.0], [0.0, 5.0, 0.0], [-5.0, 3.0, 0.0], [8.0, -2.0, 0.0],
-                            [8.05, -2.0, 0.0]])
+    formation_m = np.array([[5.0, 0.0, 0.0], [5.0, 5.0, 0.0], [0.0, 5.0, 0.0], [-5.0, 3.0, 0.0]])
+    # and five more on a ring that shrinks from 2 m to 2 cm by 4 s: tracked apart, then all within each
+    # other's gates, too many matchings to try (`association`), so the frames need the assignment solver
+    ring = np.column_stack((np.cos(np.arange(5) * 2 * np.pi / 5), np.sin(np.arange(5) * 2 * np.pi / 5), np.zeros(5)))
     velocity = np.array([0.8, 0.0, 0.0])
     angles = np.linspace(-np.pi, np.pi, 180, endpoint=False)
     ranges = np.where(np.abs(angles) < 0.1, 3.0, np.inf)          # one trunk ahead
@@ -167,7 +168,8 @@ def warm_up(config: OnboardConfig, seconds_s: float = 6.0) -> int:
     for k in range(ticks):
         t = k * dt
         own = OwnState(t, velocity * t + [0.0, 0.0, config.planner.altitude_m], velocity, 0.0)
-        frames = [DetectionFrame.isotropic(t, formation_m, 0.05)] if k % 2 == 0 else []
+        cluster_m = [-8.0, -4.0, 0.0] + max(2.0 * (1.0 - t / 4.0), 0.02) * ring
+        frames = [DetectionFrame.isotropic(t, np.vstack((formation_m, cluster_m)), 0.05)] if k % 2 == 0 else []
         scan = Scan(t, angles, ranges, 8.0) if k % 2 == 0 else None
         for pipeline in pipelines:
             pipeline.step(own, frames, scan, t)

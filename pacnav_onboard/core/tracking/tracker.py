@@ -22,9 +22,10 @@ The module is pure: time comes in with the frame and with `confirmed(now_s)`, th
 logging and no randomness; diagnostics leave in `FrameReport` and `Tracker.counters`.
 
 Steps 2 to 6 of a frame are one compiled call, `_process_frame`: the Python between a dozen small
-kernels cost more than their arithmetic. Only a frame whose gated pairs are not already one-to-one goes
-back to Python for the assignment solver, with what the frame has computed so far (the detections in
-the local frame, the predicted tracks, the gate), and is finished with its answer (`_finish_frame`)
+kernels cost more than their arithmetic. Only a frame whose gated pairs form a group too large to try
+every matching of (`association`) goes back to Python for the assignment solver, with what the frame
+has computed so far (the detections in the local frame, the predicted tracks, the gate), and is finished
+with its answer (`_finish_frame`)
 through the same components. Every array a call returns to Python costs about a third of a microsecond, which is why the
 tracks are updated in place and new columns come back only when tracks are deleted or started. (Python
 calls only kernels that run on every frame or every `confirmed`, so `pipeline.warm_up` compiles them all.)
@@ -161,7 +162,7 @@ class Tracker:
         before = tuple(tracks)
         (accepted, rejected_counts), pending, (columns, counts) = _process_frame(
             arrays, pose, before, step, self._process_noise(step), t_s, self._next_id, self._constants)
-        if pending is not None:   # the gated pairs are not one-to-one: finished with the solver's answer
+        if pending is not None:   # a group too large to try: finished with the solver's answer
             problem, *predicted = pending
             columns, counts = _finish_frame(before, *predicted, solve(problem), t_s, self._next_id, self._constants)
         if columns is not None:
@@ -264,8 +265,8 @@ def _process_frame(detections, pose, columns, dt, Q, t_s, next_id, constants):
     """Steps 2 to 6 of the module docstring for one frame: the frame's `detections` (positions,
     covariances, identities in body FLU) moved into the local ENU frame with the observer's `pose`
     (x, y, z, yaw: `measurement.to_local_enu`); the tracks (their `columns`) predicted by a non-zero `dt`
-    with the process noise Q (`kalman.predict`) and gated (`gating.gate`); then, when the gated
-    pairs are the assignment (`association.assign`), their update and maintenance (`_update_and_maintain`,
+    with the process noise Q (`kalman.predict`) and gated (`gating.gate`); then, unless the
+    assignment needs the solver (`association.assign`), their update and maintenance (`_update_and_maintain`,
     in place). `constants` are the tracker's: maximum range, maximum and minimum position variance, gate
     on d², M, velocity variance of a new track.
 
