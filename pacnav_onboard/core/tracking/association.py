@@ -1,8 +1,9 @@
 """Association: each track's detection in one frame, by global nearest neighbour (docs/design.md §5).
 
-The assignment minimises the summed cost of the gated pairs (`gating.gate`: d² + ln det S) with
-`scipy.optimize.linear_sum_assignment`; identities constrain it through the gate, which forbids pairs
-whose identities differ. Most frames need no solver: when no track and no detection has a second
+The assignment is the matching of gated pairs (`gating.gate`) with the most pairs and, among those,
+the least summed cost d² + ln det S: what `scipy.optimize.linear_sum_assignment` returns once the
+forbidden pairs it had to take are dropped. Identities constrain it through the gate, which forbids
+pairs whose identities differ. Most frames need no solver: when no track and no detection has a second
 allowed partner, the allowed pairs are the assignment (`sole_pairs`). Otherwise the allowed pairs fall
 apart into small groups (the connected components of the gate's graph: in a 100-drone swarm, nine in ten of
 them one track and two detections or the reverse, the largest a handful of each), and the best matching
