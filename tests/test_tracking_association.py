@@ -107,9 +107,9 @@ def test_a_group_with_too_many_matchings_to_try_goes_to_the_solver_with_the_same
     assert association.enumerated_assignment(allowed, cost) is None
 
 
-@pytest.mark.parametrize("detections, solved", [(31, False), (32, True)])
+@pytest.mark.parametrize("detections, solved", [(15, False), (16, True)])
 def test_a_group_of_as_many_matchings_as_the_limit_is_tried(detections, solved):
-    """Two tracks that may each take any of `detections`: (detections + 1)² candidates, 1024 at 31."""
+    """Two tracks that may each take any of `detections`: (detections + 1)² candidates, 256 at 15."""
     rng = np.random.default_rng(detections)
     allowed = np.ones((2, detections), dtype=bool)
     cost = rng.uniform(-5.0, 16.0, allowed.shape)

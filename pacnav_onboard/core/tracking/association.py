@@ -25,8 +25,10 @@ from pacnav_onboard.core.compiled import kernel
 
 #: The most candidate matchings (every track of a group taking one of its allowed detections or none)
 #: `enumerated_assignment` tries for one group of the gate's graph before leaving the frame to the
-#: solver: at about 10 ns a candidate, a thousand cost what the solver's round trip costs.
-MAX_ENUMERATED_MATCHINGS = 1024
+#: solver. A candidate costs 20–40 ns (measured: 23 µs for the 1,024 of two tracks and 31 detections,
+#: 40 µs for those of five tracks and three); the solver's round trip (the problem and the frame's arrays
+#: out of the compiled frame, `solve`, a second call to finish it) about 10 µs.
+MAX_ENUMERATED_MATCHINGS = 256
 
 
 def solve(problem: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
