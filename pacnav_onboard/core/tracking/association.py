@@ -121,7 +121,7 @@ def enumerated_assignment(allowed, cost):
     The groups (`groups`) share no track and no detection, so the best matching is each group's best
     one, found here by trying every candidate of the group: each of its tracks takes one of its
     allowed detections, or none (mixed-radix counting over the tracks; a candidate giving one detection
-    to two tracks is skipped). A group of one pair is that pair."""
+    to two tracks is skipped)."""
     n_t, n_d = allowed.shape
     first, option = adjacency(allowed)
     label = groups(first, option, n_d)
@@ -135,17 +135,6 @@ def enumerated_assignment(allowed, cost):
         while end < n_t and label[order[end]] == label[order[start]]:
             end += 1
         rows = order[start:end]
-        if rows.shape[0] == 1:            # one track: no pair, or its only one
-            t = rows[0]
-            if first[t + 1] - first[t] == 1:
-                assignment[t] = option[first[t]]
-            elif first[t + 1] > first[t]:
-                best = first[t]
-                for k in range(first[t] + 1, first[t + 1]):
-                    if cost[t, option[k]] < cost[t, option[best]]:
-                        best = k
-                assignment[t] = option[best]
-            continue
         candidates = 1
         for i in range(rows.shape[0]):
             radix[i] = first[rows[i] + 1] - first[rows[i]] + 1

@@ -25,9 +25,9 @@ Steps 2 to 6 of a frame are one compiled call, `_process_frame`: the Python betw
 kernels cost more than their arithmetic. Only a frame whose gated pairs form a group too large to try
 every matching of (`association`) goes back to Python for the assignment solver, with what the frame
 has computed so far (the detections in the local frame, the predicted tracks, the gate), and is finished
-with its answer (`_finish_frame`)
-through the same components. Every array a call returns to Python costs about a third of a microsecond, which is why the
-tracks are updated in place and new columns come back only when tracks are deleted or started. (Python
+with its answer (`_finish_frame`) through the same components. Every array a call returns to Python
+costs about a third of a microsecond, which is why the tracks are updated in place and new columns come
+back only when tracks are deleted or started. (Python
 calls only kernels that run on every frame or every `confirmed`, so `pipeline.warm_up` compiles them all.)
 The components call each other across files, which numba's on-disk cache does not notice by itself: the
 cache directory is named for a digest of the sources (`pacnav_onboard/__init__.py`), so an edit to any
